@@ -1,0 +1,1 @@
+"""Synthetic motion data: planted chains and a model vertebral column."""
