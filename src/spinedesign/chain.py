@@ -183,14 +183,22 @@ def forward(chain: Chain, q: np.ndarray) -> np.ndarray:
     """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     markers, _ = _forward_columns([q[:, a] for a in range(chain.n_joints)], chain, _NUMPY_OPS)
-    return np.stack([np.stack(p, axis=-1) for p in markers], axis=1)
+    return _stack_points(markers, len(q))
 
 
 def joint_positions(chain: Chain, q: np.ndarray) -> np.ndarray:
     """Moved joint centres, shape (n_frames, n_joints, 2), metres."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
     _, moved = _forward_columns([q[:, a] for a in range(chain.n_joints)], chain, _NUMPY_OPS)
-    return np.stack([np.stack(p, axis=-1) for p in moved], axis=1)
+    return _stack_points(moved, len(q))
+
+
+def _stack_points(points: list[tuple[np.ndarray, np.ndarray]], n_frames: int) -> np.ndarray:
+    out = np.empty((n_frames, len(points), 2))
+    for i, (x, y) in enumerate(points):
+        out[:, i, 0] = x
+        out[:, i, 1] = y
+    return out
 
 
 def jacobian(chain: Chain, q: np.ndarray) -> np.ndarray:
