@@ -25,8 +25,8 @@ from numba import njit, prange
 _C, _S, _G, _G2, _D, _RHS, _SOL, _TRIAL = range(8)
 N_VEC = 8
 # Matrices of the per-problem scratch ``mat`` (shape (N_MAT, n, n)).
-_H, _HGN, _H2, _RED, _LOW = range(5)
-N_MAT = 5
+_H, _H2, _RED, _LOW = range(4)
+N_MAT = 4
 
 
 @njit(cache=True)
@@ -34,15 +34,14 @@ def _evaluate(u, coef, pairs, vec, mat, grad_row, hess_row, want):
     """Cost of one problem at u (n,).
 
     ``coef`` packs the problem's coefficients as
-    ``[alpha (P), beta (P), gamma (n), delta (n), nu (n), const]``. With
-    ``want`` >= 1 the gradient goes to ``vec[grad_row]`` and the Hessian to
-    ``mat[hess_row]``; with ``want`` == 2 the Gauss-Newton matrix also goes to
-    ``mat[_HGN]``; all in u coordinates.
+    ``[alpha (P), beta (P), gamma (n), delta (n), const]``. With ``want``
+    the gradient goes to ``vec[grad_row]`` and the Hessian to
+    ``mat[hess_row]``, both in u coordinates.
     """
     n = u.shape[0]
     n_pairs = pairs.shape[0]
     o_beta, o_gamma = n_pairs, 2 * n_pairs
-    o_delta, o_nu, o_const = o_gamma + n, o_gamma + 2 * n, o_gamma + 3 * n
+    o_delta, o_const = o_gamma + n, o_gamma + 2 * n
     c = vec[_C]
     s = vec[_S]
     acc = 0.0
@@ -51,14 +50,10 @@ def _evaluate(u, coef, pairs, vec, mat, grad_row, hess_row, want):
         c[a] = np.cos(acc)
         s[a] = np.sin(acc)
     e = coef[o_const]
-    gn = want == 2
     g = vec[grad_row]
     h = mat[hess_row]
-    hgn = mat[_HGN]
     if want:
         h[:, :] = 0.0
-        if gn:
-            hgn[:, :] = 0.0
     for a in range(n):
         ga = coef[o_gamma + a]
         da = coef[o_delta + a]
@@ -67,8 +62,6 @@ def _evaluate(u, coef, pairs, vec, mat, grad_row, hess_row, want):
         if want:
             g[a] = 2.0 * (ga * s[a] + da * c[a])
             h[a, a] = 2.0 * un
-            if gn:
-                hgn[a, a] = 2.0 * coef[o_nu + a]
     for p in range(n_pairs):
         i = pairs[p, 0]
         j = pairs[p, 1]
@@ -86,22 +79,15 @@ def _evaluate(u, coef, pairs, vec, mat, grad_row, hess_row, want):
             h[j, i] = off
             h[i, i] -= off
             h[j, j] -= off
-            if gn:
-                hgn[i, j] = off
-                hgn[j, i] = off
     if want:
         # psi = L u with L lower-triangular ones: g_u = L^T g, H_u = L^T H L.
         for a in range(n - 2, -1, -1):
             g[a] += g[a + 1]
             for b in range(n):
                 h[a, b] += h[a + 1, b]
-                if gn:
-                    hgn[a, b] += hgn[a + 1, b]
         for b in range(n - 2, -1, -1):
             for a in range(n):
                 h[a, b] += h[a, b + 1]
-                if gn:
-                    hgn[a, b] += hgn[a, b + 1]
     return e
 
 
@@ -235,7 +221,7 @@ def _box_qp(x, bounds, vec, mat, hess_row, state, damp):
 
 
 @njit(cache=True)
-def _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, nu, const, coef):
+def _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef):
     """Pack the coefficients of problem ``problems[k]`` (= col * n_frames + t)
     into ``coef``; return its frame t."""
     q = problems[k]
@@ -243,7 +229,7 @@ def _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delt
     t = q - col * n_frames
     row = col * n_patterns + pattern[t]
     n_pairs = alpha.shape[1]
-    n = nu.shape[1]
+    n = gamma.shape[1] // (const.shape[1])
     for p in range(n_pairs):
         coef[p] = alpha[row, p]
         coef[n_pairs + p] = beta[row, p]
@@ -251,8 +237,7 @@ def _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delt
     for a in range(n):
         coef[o + a] = gamma[t, col * n + a]
         coef[o + n + a] = delta[t, col * n + a]
-        coef[o + 2 * n + a] = nu[row, a]
-    coef[o + 3 * n] = const[t, col]
+    coef[o + 2 * n] = const[t, col]
     return t
 
 
@@ -270,14 +255,12 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
     accepted = True
     while it < max_iter and not done:
         it += 1
-        if not _box_qp(x, bounds, vec, mat, _H, state, 0.0):
-            # Not positive definite: the Gauss-Newton matrix, then damped.
-            _evaluate(x, coef, pairs, vec, mat, _G, _H, 2)
-            if not _box_qp(x, bounds, vec, mat, _HGN, state, 0.0):
-                if not _box_qp(x, bounds, vec, mat, _HGN, state, 1e-6):
-                    for a in range(n):
-                        step = x[a] - vec[_G, a] / max(abs(mat[_HGN, a, a]), 1e-300)
-                        vec[_D, a] = min(max(step, bounds[0, a]), bounds[1, a]) - x[a]
+        # Where the Hessian is not positive definite, add a growing multiple
+        # of the identity (Nocedal & Wright, Alg. 3.3): the step then follows
+        # negative curvature instead of crawling along a flat valley.
+        damp = 0.0
+        while not _box_qp(x, bounds, vec, mat, _H, state, damp):
+            damp = 1e-8 if damp == 0.0 else damp * 10.0
         small = True
         slope = 0.0
         for a in range(n):
@@ -311,7 +294,7 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
 
 
 @njit(cache=True, parallel=True)
-def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, nu, const, bounds, pairs,
+def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, bounds, pairs,
           max_iter, step_tol, segment):
     """Minimise problems ``problems`` (K,) from u (K, n), in place, within
     ``bounds`` (2, n).
@@ -319,8 +302,8 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
     A problem has converged when its Newton step moves no angle more than
     ``step_tol`` or when no step lowers the cost beyond rounding. Warm start
     across frames: when problem k - 1 is the previous frame of the same chain
-    and ``segment`` (T,) puts both in one trial, the start is whichever of
-    u[k] and problem k - 1's optimum costs less.
+    and ``segment`` (T,) puts both in one trial, problem k is also solved from
+    problem k - 1's optimum and the lower of the two optima is kept.
     Returns (converged (K,) bool, iterations (K,) int, energy (K,))."""
     n_prob, n = u.shape
     converged = np.zeros(n_prob, dtype=np.bool_)
@@ -328,7 +311,7 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
     energy = np.zeros(n_prob)
     n_chunks = min(n_prob, 256)
     block = (n_prob + n_chunks - 1) // max(n_chunks, 1)
-    n_coef = 2 * alpha.shape[1] + 3 * n + 1
+    n_coef = 2 * alpha.shape[1] + 2 * n + 1
     for chunk in prange(n_chunks):
         vec = np.zeros((N_VEC, n))
         mat = np.zeros((N_MAT, n, n))
@@ -337,14 +320,18 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
         x = np.empty(n)
         prev = np.empty(n)
         for k in range(chunk * block, min(n_prob, (chunk + 1) * block)):
-            t = _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, nu, const, coef)
+            t = _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef)
             for a in range(n):
                 x[a] = min(max(u[k, a], bounds[0, a]), bounds[1, a])
-            if k > chunk * block and problems[k - 1] == problems[k] - 1 and t > 0 and segment[t] == segment[t - 1]:
-                e_own = _evaluate(x, coef, pairs, vec, mat, _G, _H, 0)
-                if _evaluate(prev, coef, pairs, vec, mat, _G, _H, 0) < e_own:
-                    x[:] = prev
             e, it, ok = _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol)
+            if k > chunk * block and problems[k - 1] == problems[k] - 1 and t > 0 and segment[t] == segment[t - 1]:
+                # The previous frame's optimum often lies in a better basin
+                # than the frame's own start; keep whichever ends lower.
+                e2, it2, ok2 = _newton(prev, coef, pairs, bounds, vec, mat, state, max_iter, step_tol)
+                it += it2
+                if e2 < e:
+                    e, ok = e2, ok2
+                    x[:] = prev
             u[k, :] = x
             prev[:] = x
             converged[k] = ok
@@ -354,20 +341,20 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
 
 
 @njit(cache=True, parallel=True)
-def energies(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, nu, const, pairs):
+def energies(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, pairs):
     """Cost of problems ``problems`` (K,) at u (K, n)."""
     n_prob, n = u.shape
     out = np.empty(n_prob)
     n_chunks = min(n_prob, 256)
     block = (n_prob + n_chunks - 1) // max(n_chunks, 1)
-    n_coef = 2 * alpha.shape[1] + 3 * n + 1
+    n_coef = 2 * alpha.shape[1] + 2 * n + 1
     for chunk in prange(n_chunks):
         vec = np.zeros((N_VEC, n))
         mat = np.zeros((N_MAT, n, n))
         coef = np.empty(n_coef)
         x = np.empty(n)
         for k in range(chunk * block, min(n_prob, (chunk + 1) * block)):
-            _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, nu, const, coef)
+            _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef)
             x[:] = u[k]
             out[k] = _evaluate(x, coef, pairs, vec, mat, _G, _H, 0)
     return out

@@ -202,7 +202,6 @@ class _Batch:
     n_patterns: int
     alpha: np.ndarray  # (S * n_patterns, P)
     beta: np.ndarray  # (S * n_patterns, P)
-    nu: np.ndarray  # (S * n_patterns, n)  Gauss-Newton diagonal / 2
     gamma: np.ndarray  # (T, S * n)
     delta: np.ndarray  # (T, S * n)
     const: np.ndarray  # (T, S)
@@ -224,7 +223,7 @@ class _Batch:
 
     def _tables(self):
         return (self.problems, self.n_frames, self.n_patterns, self.pattern, self.alpha, self.beta,
-                self.gamma, self.delta, self.nu, self.const)
+                self.gamma, self.delta, self.const)
 
     def energy(self, u: np.ndarray) -> np.ndarray:
         """Cost at ccw relative angles u, shape (K, n) -> (K,), m^2."""
@@ -275,8 +274,8 @@ def _coefficients(chains: list[Chain], data: FitData, lo: np.ndarray, hi: np.nda
         y = (w_pat @ flat(x)).reshape(len(w_pat), n_chains, k)
         return np.ascontiguousarray(y.transpose(1, 0, 2).reshape(n_chains * len(w_pat), k))
 
-    return _Batch(n, t, pattern.astype(np.int64).ravel(), np.asarray(data.trial_of_frame, np.int64), len(w_pat), per_pattern(a_im), per_pattern(b_im),
-                  per_pattern(vv), np.ascontiguousarray(gam), np.ascontiguousarray(dlt),
+    return _Batch(n, t, pattern.astype(np.int64).ravel(), np.asarray(data.trial_of_frame, np.int64), len(w_pat),
+                  per_pattern(a_im), per_pattern(b_im), np.ascontiguousarray(gam), np.ascontiguousarray(dlt),
                   np.ascontiguousarray(const), np.asarray(lo, float), np.asarray(hi, float),
                   np.arange(n_chains * t, dtype=np.int64))
 

@@ -1,0 +1,164 @@
+"""The library functions that the command line calls, one per command."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .design import Design, check_design, make_design
+from .errors import OutputError, ProblemError
+from .fit import SolverOptions
+from .io import read_trial, summarize
+from .markers import parse_markers, spine_positions
+from .plane import PlaneOptions, estimate_frame, planarity
+from .problem import ProblemSpec, Study, load_study, problem_from_dict, read_problem
+from .report import check_output_dir, write_outputs
+from .search import SearchOptions, SearchResult, search_structures
+
+log = logging.getLogger(__name__)
+
+
+def default_problem_path() -> Path:
+    """The bundled synthetic example study (see :mod:`spinedesign.synthetic.bundle`)."""
+    return Path(str(resources.files("spinedesign") / "data" / "default" / "default.toml"))
+
+
+@dataclass(frozen=True)
+class Overrides:
+    """Problem settings given on the command line; None keeps the file's value.
+    Lengths in mm and angles in degrees, as typed."""
+
+    markers: str | None = None
+    max_joints: int | None = None
+    min_link_mm: float | None = None
+    joint_range_deg: tuple[float, float] | None = None
+    reference: str | None = None
+    rest_seconds: float | None = None
+    up: str | None = None
+    forward: str | None = None
+    base: str | None = None
+    tolerance_pct: float | None = None
+    mode: str | None = None
+
+
+def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
+    """A problem from a problem file, from recording files, or the bundled
+    default when ``inputs`` is empty; command-line settings on top."""
+    if len(inputs) == 1 and inputs[0].suffix.lower() == ".toml":
+        spec = read_problem(inputs[0])
+        raw = spec.model_dump()
+    elif any(p.suffix.lower() == ".toml" for p in inputs):
+        raise ProblemError("give either one problem file (.toml) or recording files, not both")
+    elif inputs:
+        if overrides.markers is None:
+            raise ProblemError("--markers is required with recording files (bottom to top, e.g. 'SACR,T10,C7')")
+        raw = {"name": inputs[0].stem if len(inputs) == 1 else "study", "markers": overrides.markers,
+               "trials": [{"file": str(p)} for p in inputs], "base_dir": str(Path.cwd())}
+    else:
+        spec = read_problem(default_problem_path())
+        raw = spec.model_dump()
+    raw = _apply(raw, overrides)
+    return problem_from_dict(raw, where="options")
+
+
+def _apply(raw: dict, o: Overrides) -> dict:
+    raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+    for key in ("plane", "reference", "constraints", "search"):
+        raw.setdefault(key, {})
+    if o.markers is not None:
+        raw["markers"] = o.markers
+    if o.max_joints is not None:
+        raw["constraints"]["max_joints"] = o.max_joints
+    if o.min_link_mm is not None:
+        raw["constraints"]["min_link_mm"] = o.min_link_mm
+    if o.joint_range_deg is not None:
+        raw["constraints"]["joint_range_deg"] = tuple(o.joint_range_deg)
+    if o.reference is not None:
+        kind, _, file = o.reference.partition(":")
+        if kind not in ("mean", "rest", "static") or (kind == "static") != bool(file):
+            raise ProblemError(f"--reference {o.reference!r}: expected mean, rest or static:FILE")
+        raw["reference"]["kind"] = kind
+        if file:
+            raw["reference"]["static_file"] = str(Path(file).resolve())
+    if o.rest_seconds is not None:
+        raw["reference"]["rest_seconds"] = o.rest_seconds
+    if o.up is not None:
+        raw["plane"]["up"] = o.up
+    if o.forward is not None:
+        raw["plane"]["forward"] = o.forward
+    if o.base is not None:
+        if o.base not in ("fixed", "follow"):
+            raise ProblemError(f"--base {o.base!r}: expected fixed or follow")
+        raw["plane"]["base"] = o.base
+    if o.tolerance_pct is not None:
+        raw["search"]["tolerance_pct"] = o.tolerance_pct
+    if o.mode is not None:
+        if o.mode != "paper":
+            raise ProblemError(f"--mode {o.mode!r}: expected paper (the design optimiser is not built yet)")
+        raw["search"]["mode"] = o.mode
+    return raw
+
+
+def search_options(study: Study, solver: SolverOptions | None = None) -> SearchOptions:
+    c = study.constraints
+    return SearchOptions(max_joints=c.max_joints, min_link_m=c.min_link_m, joint_lo_rad=c.joint_lo_rad,
+                         joint_hi_rad=c.joint_hi_rad, tolerance=study.spec.search.tolerance_pct / 100.0,
+                         solver=solver or SolverOptions())
+
+
+@dataclass(frozen=True)
+class OptimizeOutcome:
+    study: Study
+    result: SearchResult
+    design: Design
+    out: Path
+    written: tuple[Path, ...]
+
+
+def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
+             progress: Callable[[int, int], None] | None = None) -> OptimizeOutcome:
+    """Load the study, search every structure, dimension the design, check it
+    against its constraints and write the outputs (default
+    ``results/<study>/``)."""
+    out = Path(out) if out is not None else Path("results") / spec.name
+    check_output_dir(out, force)
+    study = load_study(spec)
+    options = search_options(study)
+    result = search_structures(study.fit_data(), study.reference, study.marker_names, study.trial_subjects(),
+                               options, progress)
+    design = make_design(result.chosen, study.marker_names, study.reference,
+                         (options.joint_lo_rad, options.joint_hi_rad), options.min_link_m)
+    check_design(design)
+    try:
+        written = write_outputs(out, study, result, design, force)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    return OptimizeOutcome(study, result, design, out, tuple(written))
+
+
+def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", forward: str = "auto",
+            fmt: str | None = None, units: str | None = None) -> list[dict]:
+    """Describe recordings: markers, rate, frames, units, gaps; with
+    ``markers``, also the sagittal plane and each marker's planarity."""
+    out = []
+    points = parse_markers(markers) if markers else None
+    for p in paths:
+        trial = read_trial(p, fmt=fmt, units=units)
+        info = summarize(trial)
+        if points is not None:
+            spine = spine_positions(trial, points)
+            frame = estimate_frame([spine], [trial.up_axis], PlaneOptions(up, forward))
+            plan = planarity([frame], [spine], tuple(pt.name for pt in points), PlaneOptions().planarity_warn_mm)
+            info["plane"] = frame.to_dict()
+            info["planarity"] = plan.rows()
+            info["planar"] = plan.planar
+            xy = frame.project(spine)
+            info["spine_length_mm"] = float(np.nanmedian(np.nansum(
+                np.linalg.norm(np.diff(xy, axis=1), axis=-1), axis=1)) * 1000)
+        out.append(info)
+    return out

@@ -1,0 +1,175 @@
+"""Command line: parse, call one library function, print.
+
+Every error caused by the input ends as one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from . import __version__, api
+from .errors import SolverError, SpineDesignError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Design simple robotic spines for androids from human motion capture.")
+out_console = Console()
+err_console = Console(stderr=True)
+
+
+class _OneLine(logging.Handler):
+    def emit(self, record: logging.LogRecord) -> None:
+        err_console.print(f"[yellow]warning:[/] {record.getMessage()}", highlight=False, markup=True, soft_wrap=True)
+
+
+def _setup_logging(verbose: bool) -> None:
+    root = logging.getLogger("spinedesign")
+    root.handlers[:] = [_OneLine()]
+    root.setLevel(logging.INFO if verbose else logging.WARNING)
+    root.propagate = False
+
+
+def _joint_range(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    parts = text.replace(" ", "").split(",")
+    try:
+        lo, hi = (float(p) for p in parts)
+    except ValueError:
+        raise SpineDesignError(f"--joint-range {text!r}: expected LO,HI in degrees, e.g. --joint-range=-3,17") from None
+    return lo, hi
+
+
+@app.command()
+def optimize(
+    inputs: list[Path] = typer.Argument(None, help="One problem file (.toml), or recording files. "
+                                                   "None: the bundled example study."),
+    max_joints: Optional[int] = typer.Option(None, "--max-joints", help="Most movable joints to search [4]."),
+    mode: Optional[str] = typer.Option(None, "--mode", help="Fitting method: paper [paper]."),
+    markers: Optional[str] = typer.Option(None, "--markers", help="Spine markers bottom to top, e.g. "
+                                                                   "'SACR=mean(LPSI,RPSI),T10,C7'."),
+    reference: Optional[str] = typer.Option(None, "--reference", help="Reference posture: mean, rest or "
+                                                                       "static:FILE [rest]."),
+    rest_seconds: Optional[float] = typer.Option(None, "--rest-seconds", help="Rest frames at each trial's start, s [0.5]."),
+    min_link: Optional[float] = typer.Option(None, "--min-link", help="Minimum joint-to-joint distance, mm [100]."),
+    joint_range: Optional[str] = typer.Option(None, "--joint-range", help="Joint range LO,HI in degrees, "
+                                                                         "forward positive [-3,17]."),
+    tolerance: Optional[float] = typer.Option(None, "--tolerance", help="Choose the fewest joints within this % "
+                                                                         "of the best RMS [10]."),
+    up: Optional[str] = typer.Option(None, "--up", help="Lab up axis (+z, -y, ...) or auto."),
+    forward: Optional[str] = typer.Option(None, "--forward", help="Lab axis that forward points toward, or auto."),
+    base: Optional[str] = typer.Option(None, "--base", help="fixed (at the bottom marker's reference position) "
+                                                            "or follow (moves with the bottom marker)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder [results/<study>/]."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Find how many joints the spine needs and where to put them."""
+    _setup_logging(verbose)
+    overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
+                              joint_range_deg=_joint_range(joint_range), reference=reference,
+                              rest_seconds=rest_seconds, up=up, forward=forward, base=base,
+                              tolerance_pct=tolerance, mode=mode)
+    spec = api.build_problem(list(inputs or []), overrides)
+    with Progress(TextColumn("fitting structures"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeElapsedColumn(), console=err_console, transient=True) as bar:
+        task = bar.add_task("fit", total=None)
+        outcome = api.optimize(spec, out, force, progress=lambda done, total: bar.update(task, completed=done,
+                                                                                          total=total))
+    _print_summary(outcome)
+
+
+def _print_summary(o: api.OptimizeOutcome) -> None:
+    r, d = o.result, o.design
+    n_frames = sum(t.xy.shape[0] for t in o.study.trials)
+    out_console.print(f"[bold]{o.study.name}[/]: {len(o.study.trials)} trial(s), {n_frames} frames, "
+                      f"{len(o.study.marker_names)} markers; {len(r.scores)} structures in {r.elapsed_s:.2f} s")
+    table = Table(title="best structure per joint count", title_justify="left")
+    for col in ("n_joints", "joints", "rms_mm", "max_mm"):
+        table.add_column(col, justify="right" if col != "joints" else "left")
+    for n, s in sorted(r.best.items()):
+        mark = " *" if s is r.chosen else ""
+        table.add_row(str(n), s.label + mark, f"{s.fit.rms_m * 1000:.3f}", f"{s.fit.max_m * 1000:.2f}")
+    out_console.print(table)
+    links = ", ".join(f"{link.start}-{link.end} {link.length_m * 1000:.0f} mm" for link in d.links)
+    out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{d.label}[/], RMS {d.rms_m * 1000:.3f} mm; "
+                      f"links {links}")
+    out_console.print(f"wrote {len(o.written)} files to {o.out}/")
+
+
+@app.command()
+def inspect(
+    files: list[Path] = typer.Argument(..., help="Recording files."),
+    markers: Optional[str] = typer.Option(None, "--markers", help="Spine markers bottom to top: also report "
+                                                                   "the sagittal plane and planarity."),
+    up: str = typer.Option("auto", "--up"),
+    forward: str = typer.Option("auto", "--forward"),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+) -> None:
+    """List markers, rate, frames, units, gaps and planarity of recordings."""
+    _setup_logging(False)
+    infos = api.inspect(list(files), markers, up, forward)
+    if as_json:
+        out_console.print_json(json.dumps(infos))
+        return
+    for info in infos:
+        out_console.print(f"[bold]{info['source']}[/]: {info['format']}, {info['n_frames']} frames at "
+                          f"{info['rate_hz']:g} Hz ({info['duration_s']:.2f} s), units {info['file_units']}, "
+                          f"up {info['up_axis'] or 'not stated'}, {info['n_markers']} markers, "
+                          f"{info['missing_fraction'] * 100:.1f}% missing")
+        table = Table(show_edge=False)
+        for col in ("marker", "missing_%", "longest_gap_s"):
+            table.add_column(col)
+        for lab, m in info["markers"].items():
+            table.add_row(lab, f"{m['missing_fraction'] * 100:.1f}", f"{m['longest_gap_s']:.3f}")
+        out_console.print(table)
+        if "planarity" in info:
+            verdict = "planar" if info["planar"] else "NOT planar"
+            out_console.print(f"sagittal plane: forward {info['plane']['forward']} ({info['plane']['forward_source']}),"
+                              f" up {info['plane']['up']} ({info['plane']['up_source']}); {verdict}; "
+                              f"spine length {info['spine_length_mm']:.0f} mm")
+            for row in info["planarity"]:
+                out_console.print(f"  {row['marker']}: out-of-plane RMS {row['out_of_plane_rms_mm']:.1f} mm, "
+                                  f"in-plane range {row['in_plane_range_mm']:.0f} mm")
+
+
+@app.command()
+def version() -> None:
+    """Print the version."""
+    out_console.print(__version__)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: one line and exit code 2 for every input error."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except SpineDesignError as exc:
+        _error(str(exc))
+        return 2
+    except typer.Abort:
+        _error("aborted")
+        return 130
+    except typer.TyperException as exc:  # usage errors: unknown option, bad value
+        _error(getattr(exc, "format_message", lambda: str(exc))())
+        return 2
+    except SolverError as exc:
+        _error(f"internal solver failure, nothing was written: {exc}")
+        return 1
+    return 0
+
+
+def _error(text: str) -> None:
+    err_console.print(f"spinedesign: error: {' '.join(text.split())}", highlight=False, markup=False,
+                      soft_wrap=True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

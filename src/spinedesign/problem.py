@@ -1,0 +1,296 @@
+"""A study: problem files, their validation, and the loaded, projected data.
+
+A problem file (TOML) describes the trials, the spine markers, how to find
+the sagittal plane, the reference posture and the constraints; see the README
+for every key. :func:`load_study` turns it into a :class:`Study`: every trial
+read, in metres, projected to the sagittal plane and checked.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import DataError, ProblemError
+from .fit import FitData
+from .io import read_trial
+from .markers import SpinePoint, parse_markers, spine_positions
+from .plane import Planarity, PlaneOptions, SagittalFrame, estimate_frame, planarity
+from .trial import Trial
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+log = logging.getLogger(__name__)
+
+#: A spine shorter or longer than this (bottom to top, along the markers) is
+#: taken as data in the wrong units.
+SPINE_LENGTH_RANGE_M = (0.10, 1.50)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class TrialSpec(_Strict):
+    """One recording of the study."""
+
+    file: str
+    subject: str = "S1"
+    motion: str | None = None
+    name: str | None = None
+    format: Literal["c3d", "trc", "motive", "bvh", "csv"] | None = None
+    units: Literal["mm", "cm", "m"] | None = None
+    rate_hz: float | None = Field(default=None, gt=0)
+
+
+class PlaneSpec(_Strict):
+    up: str = "auto"
+    forward: str = "auto"
+    per: Literal["subject", "trial", "study"] = "subject"
+    base: Literal["fixed", "follow"] = "fixed"
+    planarity_warn_mm: float = Field(default=15.0, gt=0)
+
+
+class ReferenceSpec(_Strict):
+    kind: Literal["mean", "rest", "static"] = "rest"
+    rest_seconds: float = Field(default=0.5, gt=0)
+    static_file: str | None = None
+
+    @model_validator(mode="after")
+    def _static_needs_file(self) -> "ReferenceSpec":
+        if self.kind == "static" and not self.static_file:
+            raise ValueError("kind = 'static' needs static_file")
+        return self
+
+
+class ConstraintSpec(_Strict):
+    max_joints: int = Field(default=4, ge=1, le=24)
+    min_link_mm: float = Field(default=100.0, ge=0)
+    joint_range_deg: tuple[float, float] = (-3.0, 17.0)
+
+    @field_validator("joint_range_deg")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = v
+        if not (-180.0 <= lo < hi <= 180.0):
+            raise ValueError(f"expected LO < HI within -180..180 degrees, got {lo}, {hi}")
+        if lo > 0 or hi < 0:
+            raise ValueError(f"the range {lo}..{hi} must contain 0, the reference posture")
+        return v
+
+
+class SearchSpec(_Strict):
+    mode: Literal["paper"] = "paper"
+    tolerance_pct: float = Field(default=10.0, ge=0)
+
+
+class ProblemSpec(_Strict):
+    """A study as written in a problem file (lengths in mm, angles in degrees)."""
+
+    name: str = "study"
+    markers: list[str] | str
+    trials: list[TrialSpec] = Field(min_length=1)
+    plane: PlaneSpec = PlaneSpec()
+    reference: ReferenceSpec = ReferenceSpec()
+    constraints: ConstraintSpec = ConstraintSpec()
+    search: SearchSpec = SearchSpec()
+    base_dir: str = "."
+
+    def resolve(self, path: str) -> Path:
+        p = Path(path).expanduser()
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+def read_problem(path: str | Path) -> ProblemSpec:
+    """Read and validate a problem file; relative paths in it are relative to
+    the file. Raises ProblemError with one line naming the file and the key."""
+    p = Path(path)
+    if not p.is_file():
+        raise ProblemError(f"{p}: no such problem file")
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ProblemError(f"{p}: not valid TOML ({exc})") from None
+    raw.setdefault("base_dir", str(p.resolve().parent))
+    raw.setdefault("name", p.stem)
+    return problem_from_dict(raw, where=str(p))
+
+
+def problem_from_dict(raw: dict, where: str = "problem") -> ProblemSpec:
+    """Validate a problem given as a dict (as from TOML)."""
+    try:
+        return ProblemSpec.model_validate(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
+        msg = err["msg"].removeprefix("Value error, ")
+        raise ProblemError(f"{where}: {loc}: {msg}") from None
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Design constraints in SI units."""
+
+    max_joints: int
+    min_link_m: float
+    joint_lo_rad: float
+    joint_hi_rad: float
+
+    @classmethod
+    def from_spec(cls, spec: ConstraintSpec) -> "Constraints":
+        lo, hi = np.deg2rad(spec.joint_range_deg)
+        return cls(spec.max_joints, spec.min_link_mm / 1000.0, float(lo), float(hi))
+
+
+@dataclass(frozen=True)
+class LoadedTrial:
+    """A trial of the study, projected.
+
+    ``xy`` has shape (n_frames, M, 2), metres, x forward, y up, in the frame
+    of the base (origin at the bottom marker's reference position, or at the
+    bottom marker itself with a following base). NaN where missing.
+    """
+
+    name: str
+    subject: str
+    motion: str
+    path: Path
+    trial: Trial
+    xy: np.ndarray
+    frame: SagittalFrame
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study, ready to fit."""
+
+    spec: ProblemSpec
+    points: tuple[SpinePoint, ...]
+    trials: tuple[LoadedTrial, ...]
+    frames: dict[str, SagittalFrame]  # per subject, trial or "study" (see PlaneSpec.per)
+    planarity: Planarity
+    reference: np.ndarray  # (M, 2), m
+    constraints: Constraints
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def marker_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.points)
+
+    @property
+    def subjects(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(t.subject for t in self.trials))
+
+    def fit_data(self, subject: str | None = None) -> FitData:
+        """All frames (of one subject, if given) as one FitData."""
+        chosen = [t for t in self.trials if subject is None or t.subject == subject]
+        return FitData.from_trials([t.xy for t in chosen], [t.name for t in chosen])
+
+    def trial_subjects(self) -> tuple[str, ...]:
+        return tuple(t.subject for t in self.trials)
+
+
+def load_study(spec: ProblemSpec) -> Study:
+    """Read every trial, project it to the sagittal plane and build the
+    reference posture. Raises a SpineDesignError naming the file, marker or
+    key on bad input."""
+    points = parse_markers(spec.markers, option="markers")
+    names, raws, spines = [], [], []
+    for ts in spec.trials:
+        path = spec.resolve(ts.file)
+        trial = read_trial(path, fmt=ts.format, units=ts.units, rate_hz=ts.rate_hz)
+        spine = spine_positions(trial, points)
+        _check_length(path, spine, points)
+        names.append(ts.name or path.stem)
+        raws.append(trial)
+        spines.append(spine)
+    _check_unique(names)
+    static = None
+    if spec.reference.kind == "static":
+        spath = spec.resolve(spec.reference.static_file or "")
+        strial = read_trial(spath)
+        static = spine_positions(strial, points)
+        _check_length(spath, static, points)
+    options = PlaneOptions(spec.plane.up, spec.plane.forward, spec.plane.planarity_warn_mm)
+    keys = [_plane_key(spec.plane.per, ts.subject, name) for ts, name in zip(spec.trials, names)]
+    frames = {}
+    for key in dict.fromkeys(keys):
+        idx = [i for i, k in enumerate(keys) if k == key]
+        frames[key] = estimate_frame([spines[i] for i in idx], [raws[i].up_axis for i in idx], options)
+    plan = planarity([frames[k] for k in keys], spines, tuple(p.name for p in points), options.planarity_warn_mm)
+    for row in plan.rows():
+        if row["out_of_plane_rms_mm"] > options.planarity_warn_mm:
+            log.warning("marker %s moves %.1f mm RMS out of the sagittal plane (warn above %.0f mm): "
+                        "the motion is not planar", row["marker"], row["out_of_plane_rms_mm"],
+                        options.planarity_warn_mm)
+    loaded = []
+    for ts, name, trial, spine, key in zip(spec.trials, names, raws, spines, keys):
+        xy = frames[key].project(spine)
+        if spec.plane.base == "follow":
+            xy = xy - xy[:, :1]
+        loaded.append(LoadedTrial(name, ts.subject, ts.motion or name, spec.resolve(ts.file), trial, xy,
+                                  frames[key]))
+    static_key = keys[0]
+    reference = _reference(spec, frames[static_key], loaded, static)
+    return Study(spec, points, tuple(loaded), frames, plan, reference, Constraints.from_spec(spec.constraints))
+
+
+def _plane_key(per: str, subject: str, trial: str) -> str:
+    return {"subject": subject, "trial": trial, "study": "study"}[per]
+
+
+def _check_length(path: Path, spine: np.ndarray, points: tuple[SpinePoint, ...]) -> None:
+    seg = np.linalg.norm(np.diff(spine, axis=1), axis=-1)  # (T, M-1)
+    length = np.nanmedian(np.nansum(seg, axis=1)[~np.isnan(seg).all(axis=1)])
+    lo, hi = SPINE_LENGTH_RANGE_M
+    if not np.isfinite(length):
+        raise DataError(f"{path}: no frame has two spine markers at once")
+    if not lo <= length <= hi:
+        raise DataError(
+            f"{path}: the spine is {length:.3g} m long from {points[0].name} to {points[-1].name}, "
+            f"outside {lo}-{hi} m; the file's units look wrong (set units = 'mm', 'cm' or 'm' for the trial)")
+
+
+def _check_unique(names: list[str]) -> None:
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise ProblemError(f"trials: two trials are named {n!r}; give them distinct 'name' keys")
+        seen.add(n)
+
+
+def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial],
+               static: np.ndarray | None) -> np.ndarray:
+    """The reference posture, shape (M, 2), in the base frame. A static trial
+    is projected with the first trial's plane."""
+    kind = spec.reference.kind
+    if kind == "static":
+        xy = frame.project(static)
+        if spec.plane.base == "follow":
+            xy = xy - xy[:, :1]
+        stack = xy
+    elif kind == "mean":
+        stack = np.concatenate([t.xy for t in trials])
+    else:
+        parts = []
+        for t in trials:
+            n = max(1, int(round(spec.reference.rest_seconds * t.trial.rate_hz)))
+            parts.append(t.xy[:n])
+        stack = np.concatenate(parts)
+    ref = np.nanmean(stack, axis=0)
+    if np.isnan(ref).any():
+        bad = [p.name for p, r in zip(parse_markers(spec.markers), ref) if np.isnan(r).any()]
+        raise DataError(f"reference ({kind}): marker {bad[0]!r} is missing in every reference frame")
+    return ref

@@ -1,0 +1,223 @@
+"""Outputs of a run: tables, design.json and the paper's figures.
+
+Units at this edge are mm and degrees, named in every column. Files are made
+in a scratch folder beside the output folder and moved in one by one with
+``os.replace`` (atomic per file), so no file is ever half-written; existing
+outputs are only replaced with ``force``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .chain import forward, joint_positions  # noqa: E402
+from .design import Design  # noqa: E402
+from .errors import OutputError  # noqa: E402
+from .problem import Study  # noqa: E402
+from .search import SearchResult  # noqa: E402
+
+OUTPUT_FILES = ("structures.csv", "design.json", "links.csv", "error_vs_joints.png", "postures.png")
+
+
+def check_output_dir(out: Path, force: bool) -> None:
+    """Fail before any work if outputs exist and ``force`` is not set."""
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a folder")
+    if force:
+        return
+    existing = [f for f in OUTPUT_FILES if (out / f).exists()]
+    if existing:
+        raise OutputError(f"{out}: {existing[0]} exists; use --force to overwrite")
+
+
+def structures_table(result: SearchResult) -> pd.DataFrame:
+    """One row per structure, like the points of Fig. 8a."""
+    rows = []
+    for s in result.scores:
+        f = s.fit
+        row = {
+            "n_joints": s.n_joints,
+            "joints": s.label,
+            "rms_mm": f.rms_m * 1000,
+            "mse_m2": f.mse_m2,
+            "max_mm": f.max_m * 1000,
+            "feasible": s.feasible,
+            "shortest_link_mm": s.shortest_link_m * 1000 if np.isfinite(s.shortest_link_m) else np.nan,
+            "status": "fitted",
+            "converged": f.converged,
+            "verified": s.verified,
+            "restart_improved_frames": f.restart_improved_frames,
+            "best_for_n": result.best.get(s.n_joints) is s,
+        }
+        for subj, mse in s.subject_mse_m2.items():
+            row[f"rms_mm_{subj}"] = float(np.sqrt(mse)) * 1000
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def links_table(design: Design) -> pd.DataFrame:
+    """The link-length table of the design."""
+    return pd.DataFrame([{
+        "link": link.index, "kind": link.name, "from": link.start, "to": link.end,
+        "length_mm": round(link.length_m * 1000, 2), "markers": "+".join(link.markers),
+    } for link in design.links])
+
+
+def design_dict(study: Study, result: SearchResult, design: Design) -> dict:
+    """Everything about the chosen design, the best per joint count, the
+    problem as run and the versions."""
+    deg = np.rad2deg
+    best = {str(n): {"joints": s.label, "rms_mm": round(s.fit.rms_m * 1000, 4),
+                     "mse_m2": s.fit.mse_m2, "max_mm": round(s.fit.max_m * 1000, 3)}
+            for n, s in sorted(result.best.items())}
+    return {
+        "study": study.name,
+        "mode": "paper",
+        "joints": [j.name for j in design.joints],
+        "n_joints": len(design.joints),
+        "rms_mm": round(design.rms_m * 1000, 4),
+        "mse_m2": design.mse_m2,
+        "max_mm": round(design.max_m * 1000, 3),
+        "centres_mm": [np.round(j.centre_m * 1000, 2).tolist() for j in design.joints],
+        "link_lengths_mm": [round(link.length_m * 1000, 2) for link in design.links if link.name == "link"],
+        "links": links_table(design).to_dict(orient="records"),
+        "range_needed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
+                             (j.range_needed_rad for j in design.joints)],
+        "range_allowed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
+                              (j.range_allowed_rad for j in design.joints)],
+        "best": best,
+        "choice": {"rule": "fewest joints whose best RMS is within tolerance of the best RMS at max_joints",
+                   "tolerance_pct": result.options.tolerance * 100,
+                   "max_feasible_joints": result.max_feasible_joints},
+        "subject_correlation": result.subject_correlation(),
+        "solver": {"method": "per-frame projected Newton on the reduced trigonometric cost",
+                   "converged": design.score.fit.converged,
+                   "unconverged_frames": design.score.fit.n_unconverged,
+                   "restart_improved_frames": design.score.fit.restart_improved_frames,
+                   "restart_gain_m2": design.score.fit.restart_gain_m2,
+                   "search_seconds": round(result.elapsed_s, 3)},
+        "plane": {"per": study.spec.plane.per, "frames": {k: f.to_dict() for k, f in study.frames.items()}},
+        "planarity": study.planarity.rows(),
+        "reference_mm": np.round(study.reference * 1000, 3).tolist(),
+        "markers": list(study.marker_names),
+        "problem": study.spec.model_dump(mode="json"),
+        "versions": _versions(),
+    }
+
+
+def _versions() -> dict:
+    import casadi
+    import numba
+    import scipy
+    return {"spinedesign": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "numba": numba.__version__, "casadi": casadi.__version__,
+            "pandas": pd.__version__, "matplotlib": matplotlib.__version__}
+
+
+def plot_error_vs_joints(result: SearchResult, path: Path) -> None:
+    """Fig. 8a: every structure as a point, the best per joint count joined."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    rng = np.random.default_rng(0)
+    n = np.array([s.n_joints for s in result.scores])
+    rms = np.array([s.fit.rms_m * 1000 for s in result.scores])
+    feas = np.array([s.feasible for s in result.scores])
+    jitter = rng.uniform(-0.12, 0.12, size=len(n))
+    ax.scatter(n[feas] + jitter[feas], rms[feas], s=10, color="0.45", label="feasible structures", zorder=2)
+    if (~feas).any():
+        ax.scatter(n[~feas] + jitter[~feas], rms[~feas], s=10, facecolor="none", edgecolor="0.7",
+                   label="links shorter than the minimum", zorder=1)
+    ks = sorted(result.best)
+    ax.plot(ks, [result.best[k].fit.rms_m * 1000 for k in ks], "o-", color="C0", lw=2, label="best (all subjects)",
+            zorder=3)
+    subjects = list(result.scores[0].subject_mse_m2)
+    if len(subjects) > 1:
+        for i, subj in enumerate(subjects):
+            vals = []
+            for k in ks:
+                pool = [s for s in result.scores if s.n_joints == k and s.feasible]
+                vals.append(np.sqrt(min(s.subject_mse_m2[subj] for s in pool)) * 1000)
+            ax.plot(ks, vals, ("s--" if i % 2 == 0 else "^--"), color=f"C{i + 1}", lw=1, ms=5,
+                    label=f"best for subject {subj}", zorder=3)
+    chosen = result.chosen
+    ax.plot([chosen.n_joints], [chosen.fit.rms_m * 1000], "*", ms=16, color="C3", label=f"design: {chosen.label}",
+            zorder=4)
+    ax.set_xlabel("number of movable joints")
+    ax.set_ylabel("RMS marker error (mm)")
+    ax.set_yscale("log")
+    ax.set_xticks(ks)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("Error vs number of joints (cf. paper Fig. 8a)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
+    """Fig. 7: measured (black stars) vs fitted (blue) postures of the best
+    structure for each joint count, joints as red circles, at the frame of
+    deepest flexion and one of deepest extension."""
+    data = study.fit_data()
+    xy = data.xy
+    top = xy[:, -1, 0] - xy[:, 0, 0]
+    frames = [int(np.nanargmax(top)), int(np.nanargmin(top))]
+    ks = sorted(result.best)
+    fig, axes = plt.subplots(len(frames), len(ks), figsize=(2.0 * len(ks) + 0.6, 3.2 * len(frames)), dpi=110,
+                             squeeze=False, sharex=True, sharey=True)
+    for r, t in enumerate(frames):
+        for c, k in enumerate(ks):
+            ax = axes[r, c]
+            fit = result.best[k].fit
+            p = forward(fit.chain, fit.q[t:t + 1])[0] * 1000
+            cj = joint_positions(fit.chain, fit.q[t:t + 1])[0] * 1000
+            m = xy[t] * 1000
+            ax.plot(m[:, 0], m[:, 1], "k*", ms=7, label="measured")
+            ax.plot(p[:, 0], p[:, 1], ".-", color="C0", label="robot")
+            ax.plot(cj[:, 0], cj[:, 1], "o", mfc="none", mec="C3", ms=8, mew=1.5, label="joints")
+            ax.set_aspect("equal")
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(f"{k} joint{'s' if k > 1 else ''}\n{result.best[k].label}", fontsize=7)
+            if c == 0:
+                ax.set_ylabel(f"{data.trial_names[data.trial_of_frame[t]]} t={t}\ny (mm)", fontsize=7)
+            if r == len(frames) - 1:
+                ax.set_xlabel("x forward (mm)", fontsize=7)
+            ax.tick_params(labelsize=6)
+    axes[0, 0].legend(fontsize=6, loc="lower left")
+    fig.suptitle("Measured vs fitted postures (cf. paper Fig. 7)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_outputs(out: Path, study: Study, result: SearchResult, design: Design, force: bool) -> list[Path]:
+    """Write every output into ``out``; returns the paths written."""
+    check_output_dir(out, force)
+    out.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=".spinedesign-", dir=out))
+    try:
+        structures_table(result).to_csv(scratch / "structures.csv", index=False, float_format="%.6g")
+        links_table(design).to_csv(scratch / "links.csv", index=False)
+        (scratch / "design.json").write_text(json.dumps(design_dict(study, result, design), indent=2) + "\n")
+        plot_error_vs_joints(result, scratch / "error_vs_joints.png")
+        plot_postures(study, result, scratch / "postures.png")
+        written = []
+        for name in OUTPUT_FILES:
+            os.replace(scratch / name, out / name)
+            written.append(out / name)
+        return written
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
