@@ -42,6 +42,7 @@ class Overrides:
     up: str | None = None
     forward: str | None = None
     base: str | None = None
+    plane_per: str | None = None
     tolerance_pct: float | None = None
     mode: str | None = None
 
@@ -57,8 +58,10 @@ def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
     elif inputs:
         if overrides.markers is None:
             raise ProblemError("--markers is required with recording files (bottom to top, e.g. 'SACR,T10,C7')")
+        # Separate recordings need not share the subject's placement in the lab.
         raw = {"name": inputs[0].stem if len(inputs) == 1 else "study", "markers": overrides.markers,
-               "trials": [{"file": str(p)} for p in inputs], "base_dir": str(Path.cwd())}
+               "trials": [{"file": str(p)} for p in inputs], "base_dir": str(Path.cwd()),
+               "plane": {"per": "trial"}}
     else:
         spec = read_problem(default_problem_path())
         raw = spec.model_dump()
@@ -95,6 +98,10 @@ def _apply(raw: dict, o: Overrides) -> dict:
         if o.base not in ("fixed", "follow"):
             raise ProblemError(f"--base {o.base!r}: expected fixed or follow")
         raw["plane"]["base"] = o.base
+    if o.plane_per is not None:
+        if o.plane_per not in ("subject", "trial", "study"):
+            raise ProblemError(f"--plane-per {o.plane_per!r}: expected subject, trial or study")
+        raw["plane"]["per"] = o.plane_per
     if o.tolerance_pct is not None:
         raw["search"]["tolerance_pct"] = o.tolerance_pct
     if o.mode is not None:

@@ -68,6 +68,8 @@ def optimize(
     forward: Optional[str] = typer.Option(None, "--forward", help="Lab axis that forward points toward, or auto."),
     base: Optional[str] = typer.Option(None, "--base", help="fixed (at the bottom marker's reference position) "
                                                             "or follow (moves with the bottom marker)."),
+    plane_per: Optional[str] = typer.Option(None, "--plane-per", help="Estimate the sagittal plane per subject, "
+                                                                      "trial or study [subject; trial for files]."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder [results/<study>/]."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
@@ -76,15 +78,37 @@ def optimize(
     _setup_logging(verbose)
     overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
                               joint_range_deg=_joint_range(joint_range), reference=reference,
-                              rest_seconds=rest_seconds, up=up, forward=forward, base=base,
+                              rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
                               tolerance_pct=tolerance, mode=mode)
     spec = api.build_problem(list(inputs or []), overrides)
-    with Progress(TextColumn("fitting structures"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                  TimeElapsedColumn(), console=err_console, transient=True) as bar:
-        task = bar.add_task("fit", total=None)
-        outcome = api.optimize(spec, out, force, progress=lambda done, total: bar.update(task, completed=done,
-                                                                                          total=total))
+    bar = _LazyBar()
+    try:
+        outcome = api.optimize(spec, out, force, progress=bar.update)
+    finally:
+        bar.close()
     _print_summary(outcome)
+
+
+class _LazyBar:
+    """A progress bar that appears with the first report, so that an error
+    before the search prints nothing but its one line."""
+
+    def __init__(self) -> None:
+        self._bar: Progress | None = None
+        self._task = None
+
+    def update(self, done: int, total: int) -> None:
+        if self._bar is None:
+            self._bar = Progress(TextColumn("fitting structures"), BarColumn(),
+                                 TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                                 console=err_console, transient=True)
+            self._bar.start()
+            self._task = self._bar.add_task("fit", total=total)
+        self._bar.update(self._task, completed=done, total=total)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
 
 
 def _print_summary(o: api.OptimizeOutcome) -> None:

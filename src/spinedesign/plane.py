@@ -115,7 +115,7 @@ def estimate_frame(spines: list[np.ndarray], file_up: list[str | None], options:
     options : PlaneOptions
     """
     allp = np.concatenate(spines, axis=0)  # (T, M, 3)
-    up, up_source = _up_axis(allp, file_up, options.up)
+    up, up_source = _up_axis(spines, file_up, options.up)
     rel = allp - allp[:, :1]  # about the bottom marker, per frame
     flat = rel.reshape(-1, 3)
     flat = flat[~np.isnan(flat).any(axis=1)]
@@ -132,13 +132,22 @@ def estimate_frame(spines: list[np.ndarray], file_up: list[str | None], options:
     return SagittalFrame(origin, fwd, up, normal, up_source, source, confidence)
 
 
-def _up_axis(allp: np.ndarray, file_up: list[str | None], option: str) -> tuple[np.ndarray, str]:
+def _up_axis(spines: list[np.ndarray], file_up: list[str | None], option: str) -> tuple[np.ndarray, str]:
     if option != "auto":
         return parse_axis(option, "up"), "given"
     stated = {u for u in file_up if u}
     if len(stated) == 1:
         return parse_axis(stated.pop(), "up"), "file"
-    spine_dir = np.nanmean(allp[:, -1] - allp[:, 0], axis=0)
+    # Trials start upright (seated or standing at rest) far more reliably than
+    # they stay upright: a stoop lift leaves the trunk near horizontal. So the
+    # spine's direction over the first tenth of each trial decides.
+    starts = []
+    for sp in spines:
+        v = sp[:, -1] - sp[:, 0]
+        v = v[~np.isnan(v).any(axis=1)]
+        starts.append(v[: max(1, len(v) // 10)])
+    upright = np.concatenate(starts)
+    spine_dir = np.median(upright, axis=0)
     k = int(np.argmax(np.abs(spine_dir)))
     up = np.zeros(3)
     up[k] = np.sign(spine_dir[k])
