@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import importlib.util
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -193,19 +197,32 @@ def test_trc_round_trip(tmp_path: Path, units: str) -> None:
     assert np.isnan(back.positions[3:6, 0]).all()
 
 
+_OPENSIM_TRC_CHECK = """
+import sys, math, opensim
+ours, theirs, expected = sys.argv[1], sys.argv[2], float(sys.argv[3])
+table = opensim.TimeSeriesTableVec3(ours)
+assert (table.getNumRows(), table.getNumColumns()) == (8, 3), (table.getNumRows(), table.getNumColumns())
+assert list(table.getColumnLabels()) == ["C7", "T10", "L PSI"], list(table.getColumnLabels())
+assert math.isnan(table.getRowAtIndex(3)[0][0])  # blank cells -> NaN in OpenSim
+assert math.isnan(table.getRowAtIndex(7)[2][0])  # missing last marker of the last row
+assert abs(table.getRowAtIndex(0)[1][2] - expected) < 1e-6
+opensim.TRCFileAdapter().write(table, theirs)  # writes literal "nan"
+"""
+
+
 def test_trc_interoperates_with_opensim(tmp_path: Path) -> None:
-    opensim = pytest.importorskip("opensim")
+    """OpenSim reads our TRC and we read OpenSim's. OpenSim runs in its own
+    process: its wheel bundles a libcasadi that clashes with the casadi package."""
+    if importlib.util.find_spec("opensim") is None:
+        pytest.skip("opensim is not installed")
     trial = make_trial(n_frames=8, labels=("C7", "T10", "L PSI"))
     ours = tmp_path / "ours.trc"
     write_trc(ours, trial)
-    table = opensim.TimeSeriesTableVec3(str(ours))
-    assert (table.getNumRows(), table.getNumColumns()) == (8, 3)
-    assert list(table.getColumnLabels()) == ["C7", "T10", "L PSI"]
-    assert np.isnan(table.getRowAtIndex(3)[0][0])  # blank cells -> NaN in OpenSim
-    assert np.isnan(table.getRowAtIndex(7)[2][0])  # missing last marker of the last row
-    assert table.getRowAtIndex(0)[1][2] == pytest.approx(trial.positions[0, 1, 2] * 1000.0)
     theirs = tmp_path / "theirs.trc"
-    opensim.TRCFileAdapter().write(table, str(theirs))  # writes literal "nan"
+    proc = subprocess.run([sys.executable, "-c", _OPENSIM_TRC_CHECK, str(ours), str(theirs),
+                           repr(float(trial.positions[0, 1, 2] * 1000.0))], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     back = read_trial(theirs)
     assert back.labels == trial.labels and back.file_units == "mm"
     np.testing.assert_allclose(back.positions, trial.positions, rtol=0, atol=1e-9)

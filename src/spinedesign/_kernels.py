@@ -27,6 +27,9 @@ N_VEC = 8
 # Matrices of the per-problem scratch ``mat`` (shape (N_MAT, n, n)).
 _H, _H2, _RED, _LOW = range(4)
 N_MAT = 4
+# Damping beyond this (relative to the Hessian's trace) leaves a projected
+# gradient step of negligible length.
+_MAX_DAMP = 1e8
 
 
 @njit(cache=True)
@@ -145,6 +148,9 @@ def _box_qp(x, bounds, vec, mat, hess_row, state, damp):
     tr = 0.0
     for a in range(n):
         tr += abs(hess[a, a])
+    if not tr > 0.0:
+        tr = 1.0  # an all-zero Hessian (no marker observed on a moving link)
+    for a in range(n):
         d[a] = 0.0
         # Start from the last active set where it still holds: it rarely
         # changes between Newton steps, and a wrong guess is released below.
@@ -252,20 +258,32 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
     slack = 1e-13 * abs(coef[coef.shape[0] - 1]) + 1e-300
     it = 0
     done = False
-    accepted = True
+    floor = 0.0  # least damping for this step; raised after a failed line search
     while it < max_iter and not done:
         it += 1
-        # Where the Hessian is not positive definite, add a growing multiple
-        # of the identity (Nocedal & Wright, Alg. 3.3): the step then follows
-        # negative curvature instead of crawling along a flat valley.
-        damp = 0.0
-        while not _box_qp(x, bounds, vec, mat, _H, state, damp):
-            damp = 1e-8 if damp == 0.0 else damp * 10.0
-        small = True
+        # Where the Hessian is not positive definite, or the step the box QP
+        # returns on an indefinite model does not descend, add a growing
+        # multiple of the identity (Nocedal & Wright, Alg. 3.3): the step then
+        # follows negative curvature instead of crawling along a flat valley,
+        # and at the largest damping it is a short projected-gradient step.
+        damp = floor
+        small = False
         slope = 0.0
-        for a in range(n):
-            small = small and abs(vec[_D, a]) < step_tol
-            slope += vec[_G, a] * vec[_D, a]
+        while True:
+            if _box_qp(x, bounds, vec, mat, _H, state, damp):
+                small = True
+                slope = 0.0
+                for a in range(n):
+                    small = small and abs(vec[_D, a]) < step_tol
+                    slope += vec[_G, a] * vec[_D, a]
+                if small or slope < 0.0 or damp >= _MAX_DAMP:
+                    break
+            elif damp >= _MAX_DAMP:
+                for a in range(n):  # cannot happen with a finite Hessian; stay put
+                    vec[_D, a] = 0.0
+                small = True
+                break
+            damp = 1e-8 if damp == 0.0 else damp * 10.0
         frac = 1.0
         accepted = False
         e_new = e
@@ -281,7 +299,12 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
                 break
             frac *= 0.5
         if not accepted:
-            break  # stationary to machine precision
+            if damp >= _MAX_DAMP or small:
+                done = True  # not even a tiny gradient step descends: stationary to rounding
+                break
+            floor = max(damp * 100.0, 1e-6)
+            continue
+        floor = 0.0
         for a in range(n):
             x[a] = trial[a]
         e = e_new
@@ -290,7 +313,7 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
         else:
             vec[_G, :] = vec[_G2, :]
             mat[_H, :, :] = mat[_H2, :, :]
-    return e, it, done or not accepted
+    return e, it, done
 
 
 @njit(cache=True, parallel=True)

@@ -400,8 +400,9 @@ def _multistart(bt: _Batch, u: np.ndarray, energy: np.ndarray, conv: np.ndarray,
 def _result(chain: Chain, data: FitData, q: np.ndarray, conv: np.ndarray, iters: int,
             improved: np.ndarray, gain: np.ndarray) -> FitResult:
     """Score a solution with the chain's own forward kinematics."""
-    d2 = ((forward(chain, q) - data.xy0) ** 2).sum(-1) * data.weights
-    per_frame = d2.sum(1)
+    diff = forward(chain, q) - data.xy0
+    d2 = (diff[..., 0] ** 2 + diff[..., 1] ** 2) * data.weights  # (T, M); explicit: numpy reduces tiny axes slowly
+    per_frame = d2 @ np.ones(d2.shape[1])
     n_tr = len(data.trial_names)
     trial_sse = np.bincount(data.trial_of_frame, weights=per_frame, minlength=n_tr)
     trial_n = np.bincount(data.trial_of_frame, weights=data.weights.sum(1), minlength=n_tr)

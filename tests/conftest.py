@@ -1,0 +1,27 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+import pytest
+
+from spinedesign.fit import FitData
+from spinedesign.synthetic.planted import PlantedData, planted_chain
+
+
+@pytest.fixture(scope="session")
+def planted() -> PlantedData:
+    """A planted 3-joint chain: 9 markers, joints at sites (0, 3, 6), 1 mm noise,
+    angles within (-3, 17) degrees; four motions of 2 s at 120 Hz (960 frames).
+
+    Shared by many tests, so its arrays are read-only: copy before editing.
+    """
+    pl = planted_chain(9, (0, 3, 6), noise_m=0.001, duration_s=2.0, range_deg=(-3.0, 17.0), seed=0)
+    for a in (pl.q, pl.xy, pl.clean, pl.trial_of_frame, pl.chain.centres, pl.chain.shape):
+        a.setflags(write=False)
+    return pl
+
+
+@pytest.fixture(scope="session")
+def planted_data(planted: PlantedData) -> FitData:
+    """The planted chain's noisy markers as :class:`FitData`, one trial per motion."""
+    return FitData(planted.xy, planted.trial_of_frame, planted.motions)
