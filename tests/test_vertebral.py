@@ -118,8 +118,9 @@ def test_level_angles_within_range():
             assert np.all(k.flexion <= g.rom_flexion + 1e-12)
             assert np.all(-k.flexion <= g.rom_extension + 1e-12)
             assert np.all(k.flexion[: k.rest_frames] == 0)
+        # An everyday bow: lumbar and lower thoracic flexion well inside the range.
         bow = V.level_angles("bow", t, subject).flexion.max(axis=0) / g.rom_flexion
-        assert np.all(bow[:9] > 0.6) and np.all(bow[:9] < 0.85)  # lumbar + lower thoracic
+        assert np.all(bow[:9] > 0.2) and np.all(bow[:9] < 0.6)
 
 
 # --- plausibility of the trials -------------------------------------------
@@ -144,7 +145,7 @@ def test_bow_moves_c7_forward(trials):
         tr = trials[(s, "bow")]
         fwd = tr.meta["forward_axis"]
         x = (tr.marker("C7") - _rest_mean(tr, clean=False)[-1]) @ fwd
-        assert x.max() > 0.15
+        assert 0.12 < x.max() < 0.25  # a polite seated bow, not a full flexion
         assert x.min() > -0.01
 
 
@@ -153,7 +154,7 @@ def test_back_stretch_moves_c7_backward(trials):
         tr = trials[(s, "back_stretch")]
         fwd = tr.meta["forward_axis"]
         x = (tr.marker("C7") - _rest_mean(tr, clean=False)[-1]) @ fwd
-        assert x.min() < -0.05
+        assert -0.06 < x.min() < -0.01  # extension is small (prototype: -3 deg per joint)
         assert x.max() < 0.01
 
 
@@ -166,6 +167,34 @@ def test_typing_and_arm_raise_are_small(trials):
             reach[m] = np.abs((tr.meta["true_positions"][:, -1] - _rest_mean(tr)[-1]) @ fwd).max()
         assert 0.01 < reach["typing"] < 0.5 * reach["bow"]
         assert 0.01 < reach["arm_raise"] < 0.5 * reach["bow"]
+        assert 0.025 < reach["typing"] < 0.065
+        assert 0.008 < reach["arm_raise"] < 0.035
+
+
+def test_c7_inclination_of_everyday_motions(trials):
+    """The C7 vertebra's inclination change (spinal flexion + pelvic tilt)."""
+    for s in V.SUBJECTS:
+        total = {m: trials[(s, m)].meta["joint_flexion_deg"].sum(axis=1) + trials[(s, m)].meta["pelvic_tilt_deg"]
+                 for m in V.MOTIONS}
+        assert 25 <= total["bow"].max() <= 35 and total["bow"].min() > -0.5
+        assert -12 <= total["back_stretch"].min() <= -3 and total["back_stretch"].max() < 0.5
+
+
+# Motion segments between the sites of a 4-joint chain at SACR, L2, T10, T6
+# (the pelvic tilt goes with the first): L5-S1..L2-L3, L1-L2..T10-T11,
+# T9-T10..T6-T7, T5-T6..C7-T1.
+_CHAIN_GROUPS = (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 18))
+
+
+def test_motions_fit_the_prototype_range(study):
+    """Paper Sec. IV: 4 joints, each -3..17 deg relative to the lower link,
+    suffice for these everyday motions; here summed over the segments a joint
+    of such a chain stands for."""
+    for _, _, tr in study:
+        f = tr.meta["joint_flexion_deg"]
+        groups = np.stack([f[:, g].sum(axis=1) for g in _CHAIN_GROUPS], axis=1)
+        groups[:, 0] += tr.meta["pelvic_tilt_deg"]
+        assert groups.min() >= -3.0 and groups.max() <= 17.0, (tr.name, groups.min(), groups.max())
 
 
 def test_pelvis_nearly_fixed(trials):

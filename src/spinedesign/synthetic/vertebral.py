@@ -101,10 +101,10 @@ T7, T4`` would leave a T4-C7 gap of ~ 95 mm, so it is not used.
 
 *Pelvis.* Seated, the pelvis is nearly fixed on the chair: it tilts about the
 hip axis by ``pelvic_coupling`` (0.06 S1, 0.08 S2) times the total spinal
-flexion (~ 4-5 degrees anteriorly in the bow, ~ 2 degrees posteriorly when
+flexion (~ 2 degrees anteriorly in the bow, ~ 0.5 degree posteriorly when
 arching), and the hip axis slides forward 3.5 mm and down 1 mm per radian of
-total spinal flexion (~ 4 mm in the bow). The sacral marker so moves ~ 10-15
-mm in the bow and < 10 mm otherwise.
+total spinal flexion (~ 2 mm in the bow). The sacral marker so moves ~ 6-7
+mm in the bow and <= 3 mm otherwise.
 
 *Motions.* Each motion is a per-segment angle distribution times a smooth
 activation: rest (> 1 s), a minimum-jerk rise, a hold with slow +-3 % wobble,
@@ -113,14 +113,50 @@ a minimum-jerk return and rest (~ 1 s). Regions start with small lags
 flexion (+) or extension (-) range, for (lumbar, lower thoracic T12-L1..T9-T10,
 upper thoracic T8-T9..T1-T2, C7-T1):
 
-* ``bow``: +(0.72, 0.68, 0.40, 0.50) -- forward flexion, mostly lumbar and
-  lower thoracic.
-* ``back_stretch``: -(0.45, 0.60, 0.55, 0.35) -- arching the back, the
-  thoracic spine extending.
-* ``arm_raise``: -(0.10, 0.20, 0.30, 0.15), plus ~ 4 degrees of lateral
-  bending over T10-T11..T1-T2 (out of plane, ~ 8-14 mm at C7 with sway).
-* ``typing``: +(0.05, 0.08, 0.15, 0.50) -- forward lean of the neck region,
-  with ~ 2.2 Hz key-press nods at the upper levels.
+* ``bow``: +(0.25, 0.50, 0.20, 0.30) -- a polite seated bow, mostly lumbar
+  and lower thoracic flexion with ~ 2 degrees of pelvic tilt.
+* ``back_stretch``: -(0.08, 0.13, 0.17, 0.12) -- an upward stretch with
+  slight arching, the thoracic spine extending most.
+* ``arm_raise``: -(0.04, 0.08, 0.12, 0.06) -- a small thoracic extension
+  and lean, plus ~ 2 degrees of lateral bending over T10-T11..T1-T2 (out of
+  plane, ~ 3-10 mm at C7 with the sway).
+* ``typing``: +(0.05, 0.08, 0.15, 0.50) -- a slight forward lean toward the
+  screen, most at the upper thoracic and cervicothoracic levels, with
+  ~ 2.2 Hz key-press nods at the upper levels.
+
+*Calibration.* The paper's motions are everyday seated gestures (its Fig.
+3), and the prototype built from them (Sec. IV) needs each of its 4 joints,
+at least 100 mm apart, to reach only -3..17 degrees relative to the lower
+link. The amplitudes above are set so that the model's motions are consistent
+with those requirements, i.e. they are far inside the segments' ranges of
+motion: summed over the motion segments between the sites of a 4-joint chain
+at SACR, L2, T10 and T6 (L5-S1..L2-L3 plus the pelvic tilt, L1-L2..T10-T11,
+T9-T10..T6-T7, T5-T6..C7-T1; each group spans 100-150 mm of the back), the
+flexion stays within -2.5..+15.5 degrees in every trial. Seed 0, (S1, S2):
+
+==============  ==================  =========================================
+motion          C7 excursion (mm)   C7 inclination change (spine + pelvis)
+==============  ==================  =========================================
+bow             +175, +179 forward  +31, +32 deg (spine 29-30, pelvis 2);
+                                    the SACR-C7 line tilts 20, 21 deg
+back_stretch    -37, -34 (back)     -8, -7 deg
+arm_raise       -22, -20 (back)     -5, -4 deg
+typing          +47, +47 forward    +12, +12 deg
+==============  ==================  =========================================
+
+(An earlier version used bow +(0.72, 0.68, 0.40, 0.50), back_stretch
+-(0.45, 0.60, 0.55, 0.35), arm_raise -(0.10, 0.20, 0.30, 0.15) with 4
+degrees of lateral bending, and the same typing: C7 moved 360-385 mm forward
+in the bow (63-66 degrees of spinal flexion), 155-170 mm back in the back
+stretch and ~ 50 mm back raising an arm, which a 4-joint chain limited to
+-3..17 degrees cannot follow.)
+
+Because the markers sit ~ 50-70 mm behind the joint centres, flexion
+lengthens the back's skin line: by ~ 30 mm (6 %) SACR-C7 at the height of
+the bow, ~ 10 mm when typing; arching shortens it by < 10 mm. No chain of
+rigid links can follow that, whatever its joints. S2's back is ~ 35 mm
+shorter along the skin than S1's, so one rest posture cannot fit both subjects
+exactly either.
 
 Phase durations (s, rest/rise/hold/return/rest): bow 1/1.4/1.5/1.4/1,
 back_stretch 1/1.3/1.5/1.3/1, arm_raise 1/1.2/1.5/1.2/1, typing
@@ -277,9 +313,9 @@ _MARKER_VERTEBRA: tuple[str, ...] = ("S1", "L4", "L2", "T12", "T10", "T8", "T6",
 # Motion definitions: amplitude per region as a fraction of the flexion (+)
 # or extension (-) range; start lag per region (s).
 _MOTION_FRACTIONS = {
-    "bow": (0.72, 0.68, 0.40, 0.50),
-    "back_stretch": (-0.45, -0.60, -0.55, -0.35),
-    "arm_raise": (-0.10, -0.20, -0.30, -0.15),
+    "bow": (0.25, 0.50, 0.20, 0.30),
+    "back_stretch": (-0.08, -0.13, -0.17, -0.12),
+    "arm_raise": (-0.04, -0.08, -0.12, -0.06),
     "typing": (0.05, 0.08, 0.15, 0.50),
 }
 _MOTION_LAGS_S = {
@@ -290,7 +326,7 @@ _MOTION_LAGS_S = {
 }
 # Lateral bending (deg, total) over T10-T11..T1-T2, and lateral sway amplitude
 # (deg about the hip axis) in motion on top of the resting sway.
-_LATERAL_BEND_DEG = {"bow": 0.3, "back_stretch": 0.3, "arm_raise": 4.0, "typing": 0.2}
+_LATERAL_BEND_DEG = {"bow": 0.3, "back_stretch": 0.3, "arm_raise": 2.0, "typing": 0.2}
 _LATERAL_BEND = slice(7, 17)
 _SWAY_REST_DEG = 0.08
 _SWAY_MOTION_DEG = {"bow": 0.15, "back_stretch": 0.2, "arm_raise": 0.35, "typing": 0.1}
@@ -637,7 +673,7 @@ def level_angles(
     total = flexion.sum(axis=1)
     pelvic_tilt = s.pelvic_coupling * total
     shift = np.zeros((n, 2))
-    shift[:, 0] = _PELVIC_SLIDE_M_PER_RAD[0] * geom.scale * total  # ~ 4 mm in a bow
+    shift[:, 0] = _PELVIC_SLIDE_M_PER_RAD[0] * geom.scale * total  # ~ 2 mm in a bow
     shift[:, 1] = -_PELVIC_SLIDE_M_PER_RAD[1] * geom.scale * np.abs(total)  # ~ 1 mm down
 
     sway_amp = math.radians(_SWAY_REST_DEG) + math.radians(_SWAY_MOTION_DEG[motion]) * activation
