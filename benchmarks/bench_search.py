@@ -151,7 +151,7 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
     from spinedesign import _kernels
     from spinedesign.chain import Chain, Structure
     from spinedesign.fit import fit_chains
-    from spinedesign.search import SearchOptions, search_structures
+    from spinedesign.search import Group, SearchOptions, search_structures
 
     t0 = time.perf_counter()
     tiny = data.subset(np.arange(min(20, data.n_frames)))
@@ -159,7 +159,7 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
     fit_chains([chain], tiny, np.full(2, lo), np.full(2, hi), multistart=True)
     fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    search_structures(tiny, reference, names, subjects,
+    search_structures([Group("S1", tiny, reference)], names,
                       SearchOptions(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo,
                                     joint_hi_rad=hi, verify_best=False))
     search_s = time.perf_counter() - t0
@@ -184,7 +184,7 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
 
 
 def run_ours(data, reference, names, subjects, lo, hi, verify: bool, repeat: int) -> tuple[dict, object]:
-    from spinedesign.search import SearchOptions, search_structures
+    from spinedesign.search import Group, SearchOptions, search_structures
 
     opts = SearchOptions(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi,
                          verify_best=verify)
@@ -192,7 +192,7 @@ def run_ours(data, reference, names, subjects, lo, hi, verify: bool, repeat: int
     result = None
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
-        result = search_structures(data, reference, names, subjects, opts)
+        result = search_structures([Group("S1", data, reference)], names, opts)
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
     n_struct = len(result.scores)

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from spinedesign.chain import Chain, Structure
     from spinedesign.fit import FitData, fit_chains
-    from spinedesign.search import SearchOptions, search_structures
+    from spinedesign.search import Group, SearchOptions, search_structures
     from spinedesign.synthetic.planted import planted_chain
 
     lo, hi = float(np.deg2rad(-3.0)), float(np.deg2rad(17.0))
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     profiler = Profiler(interval=args.interval)
     t0, c0 = time.perf_counter(), time.process_time()
     profiler.start()
-    result = search_structures(data, reference, names, subjects, opts,
+    result = search_structures([Group("S1", data, reference)], names, opts,
                                progress=lambda done, total: marks.append((done, time.perf_counter())))
     profiler.stop()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

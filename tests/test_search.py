@@ -11,7 +11,7 @@ from spinedesign.chain import forward
 from spinedesign.design import check_design, make_design, violations
 from spinedesign.errors import InfeasibleError, SolverError
 from spinedesign.fit import FitData
-from spinedesign.search import (SearchOptions, check_feasible, choose_design, joint_spacing, max_feasible_joints,
+from spinedesign.search import (Group, SearchOptions, check_feasible, choose_design, joint_spacing, max_feasible_joints,
                                 search_structures)
 from spinedesign.synthetic.planted import planted_chain
 
@@ -33,7 +33,7 @@ def rest_reference(pl, seconds: float = 0.5) -> np.ndarray:
 def result(planted):
     pl, data = planted
     opts = SearchOptions(max_joints=4, min_link_m=0.1, tolerance=0.10)
-    return search_structures(data, rest_reference(pl), NAMES, ("S1",) * 4, opts)
+    return search_structures([Group("S1", data, rest_reference(pl))], NAMES, opts)
 
 
 def test_planted_structure_is_recovered(planted, result):
@@ -53,14 +53,14 @@ def test_mean_reference_costs_accuracy_and_picks_wrong_sites(planted, result):
     pl, data = planted
     mean = np.nanmean(pl.xy, axis=0)
     opts = SearchOptions(max_joints=3, min_link_m=0.0)
-    with_mean = search_structures(data, mean, NAMES, ("S1",) * 4, opts)
+    with_mean = search_structures([Group("S1", data, mean)], NAMES, opts)
     assert with_mean.best[3].fit.rms_m > 1.2 * result.best[3].fit.rms_m
     assert with_mean.best[3].structure.sites != (0, 3, 6)
 
 
 def test_every_structure_is_scored_and_infeasible_ones_are_flagged(result):
     assert len(result.scores) == 8 + 28 + 56 + 70
-    reference = result.best[1].fit.chain.shape
+    reference = result.reference
     for s in result.scores:
         spacing = joint_spacing(reference, s.structure.sites)
         assert s.feasible == (spacing >= 0.1 - 1e-12)
@@ -78,7 +78,7 @@ def test_reported_optima_are_not_beaten_by_restarts(planted, result):
     frames = rng.choice(data.n_frames, size=40, replace=False)
     opts = result.options
     for n, score in result.best.items():
-        fit = score.fit
+        fit = score.fit.parts[0]
         ours = ((forward(fit.chain, fit.q[frames]) - data.xy[frames]) ** 2).sum((1, 2))
         lo, hi = np.full(n, opts.joint_lo_rad), np.full(n, opts.joint_hi_rad)
         for k, t in enumerate(frames):
@@ -116,7 +116,7 @@ def test_choose_design_rule(result):
 def test_design_is_checked_against_its_constraints(planted, result):
     pl, _ = planted
     opts = result.options
-    reference = result.best[1].fit.chain.shape
+    reference = result.reference
     design = make_design(result.chosen, NAMES, reference, (opts.joint_lo_rad, opts.joint_hi_rad), opts.min_link_m)
     check_design(design)
     assert [j.name for j in design.joints] == ["M0", "M3", "M6"]
@@ -140,7 +140,7 @@ def test_ties_go_to_the_lowest_sites():
     ref = rest_reference(pl)
     ref[8] = ref[7]
     data = FitData(xy, pl.trial_of_frame, pl.motions)
-    res = search_structures(data, ref, NAMES, ("S1",) * 4, SearchOptions(max_joints=1, min_link_m=0.0))
+    res = search_structures([Group("S1", data, ref)], NAMES, SearchOptions(max_joints=1, min_link_m=0.0))
     one = sorted((s for s in res.scores), key=lambda s: s.structure.sites)
     assert res.best[1].structure.sites == min((s.structure.sites for s in one
                                                if np.isclose(s.fit.sse_m2, res.best[1].fit.sse_m2, rtol=1e-12)))

@@ -325,8 +325,8 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
     A problem has converged when its Newton step moves no angle more than
     ``step_tol`` or when no step lowers the cost beyond rounding. Warm start
     across frames: when problem k - 1 is the previous frame of the same chain
-    and ``segment`` (T,) puts both in one trial, problem k is also solved from
-    problem k - 1's optimum and the lower of the two optima is kept.
+    and ``segment`` (T,) puts both in one trial, problem k starts from
+    whichever of u[k] and problem k - 1's optimum costs less.
     Returns (converged (K,) bool, iterations (K,) int, energy (K,))."""
     n_prob, n = u.shape
     converged = np.zeros(n_prob, dtype=np.bool_)
@@ -346,15 +346,13 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
             t = _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef)
             for a in range(n):
                 x[a] = min(max(u[k, a], bounds[0, a]), bounds[1, a])
-            e, it, ok = _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol)
             if k > chunk * block and problems[k - 1] == problems[k] - 1 and t > 0 and segment[t] == segment[t - 1]:
-                # The previous frame's optimum often lies in a better basin
-                # than the frame's own start; keep whichever ends lower.
-                e2, it2, ok2 = _newton(prev, coef, pairs, bounds, vec, mat, state, max_iter, step_tol)
-                it += it2
-                if e2 < e:
-                    e, ok = e2, ok2
+                # Frames follow each other closely: the previous optimum is
+                # usually the better start (it also keeps the solution on one
+                # branch through a motion).
+                if _evaluate(prev, coef, pairs, vec, mat, _G, _H, 0) < _evaluate(x, coef, pairs, vec, mat, _G, _H, 0):
                     x[:] = prev
+            e, it, ok = _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol)
             u[k, :] = x
             prev[:] = x
             converged[k] = ok

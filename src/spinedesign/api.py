@@ -136,9 +136,8 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     check_output_dir(out, force)
     study = load_study(spec)
     options = search_options(study)
-    result = search_structures(study.fit_data(), study.reference, study.marker_names, study.trial_subjects(),
-                               options, progress)
-    design = make_design(result.chosen, study.marker_names, study.reference,
+    result = search_structures(study.groups(), study.marker_names, options, progress)
+    design = make_design(result.chosen, study.marker_names, result.reference,
                          (options.joint_lo_rad, options.joint_hi_rad), options.min_link_m)
     check_design(design)
     try:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SolverError
+from .chain import Chain
 from .search import StructureScore
 
 
@@ -56,14 +57,14 @@ class Design:
 
 def make_design(score: StructureScore, names: tuple[str, ...], reference: np.ndarray,
                 allowed_rad: tuple[float, float], min_link_m: float) -> Design:
-    """Dimension the chosen structure. ``reference`` (M, 2) is the reference
-    posture in the base frame; joint centres are reported relative to the base
-    marker."""
-    fit = score.fit
-    chain = fit.chain
+    """Dimension the chosen structure on the robot's reference posture
+    ``reference`` (M, 2, base frame; the mean of the subjects'). Joint centres
+    are reported relative to the base marker; the range each joint needs
+    covers every subject's fit."""
+    chain = Chain.paper(score.structure, reference)
     origin = reference[0]
     sites = chain.structure.sites
-    q = fit.q
+    q = np.concatenate([part.q for part in score.fit.parts])
     joints = tuple(
         Joint(names[k], k, chain.centres[a] - origin,
               (float(np.nanmin(q[:, a])), float(np.nanmax(q[:, a]))), allowed_rad)
@@ -78,6 +79,7 @@ def make_design(score: StructureScore, names: tuple[str, ...], reference: np.nda
         carried = tuple(names[bounds[a]:bounds[a + 1]])
         kind = "base" if a == 0 else ("top" if a == len(sites) else "link")
         links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), carried))
+    fit = score.fit
     return Design(score.label, joints, tuple(links), fit.rms_m, fit.mse_m2, fit.max_m, min_link_m, score)
 
 

@@ -68,6 +68,13 @@ class FitData:
         return self.observed.astype(float)
 
     @cached_property
+    def patterns(self) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct rows of ``observed`` (n_patterns, M) and each frame's
+        pattern index (n_frames,)."""
+        rows, index = np.unique(self.observed, axis=0, return_inverse=True)
+        return rows, index.astype(np.int64).ravel()
+
+    @cached_property
     def xy0(self) -> np.ndarray:
         """``xy`` with missing samples set to zero, shape (n_frames, M, 2), m."""
         return np.where(np.isnan(self.xy), 0.0, self.xy)
@@ -247,7 +254,7 @@ def _coefficients(chains: list[Chain], data: FitData, lo: np.ndarray, hi: np.nda
     b0, b1 = _pairs(n)
     w = data.weights  # (T, M)
     m = data.xy0  # (T, M, 2)
-    patterns, pattern = np.unique(data.observed, axis=0, return_inverse=True)
+    patterns, pattern = data.patterns
     w_pat = patterns.astype(float)
     v = np.stack([_link_vectors(ch) for ch in chains], axis=1)  # (M, S, n, 2)
     c1 = np.stack([ch.centres[0] for ch in chains])  # (S, 2)
@@ -274,7 +281,7 @@ def _coefficients(chains: list[Chain], data: FitData, lo: np.ndarray, hi: np.nda
         y = (w_pat @ flat(x)).reshape(len(w_pat), n_chains, k)
         return np.ascontiguousarray(y.transpose(1, 0, 2).reshape(n_chains * len(w_pat), k))
 
-    return _Batch(n, t, pattern.astype(np.int64).ravel(), np.asarray(data.trial_of_frame, np.int64), len(w_pat),
+    return _Batch(n, t, pattern, np.asarray(data.trial_of_frame, np.int64), len(w_pat),
                   per_pattern(a_im), per_pattern(b_im), np.ascontiguousarray(gam), np.ascontiguousarray(dlt),
                   np.ascontiguousarray(const), np.asarray(lo, float), np.asarray(hi, float),
                   np.arange(n_chains * t, dtype=np.int64))
@@ -325,7 +332,8 @@ class GroupRotations:
 
 
 def fit_chains(chains: list[Chain], data: FitData, lo_rad: np.ndarray, hi_rad: np.ndarray,
-               options: SolverOptions | None = None, multistart: bool = False) -> list[FitResult]:
+               options: SolverOptions | None = None, multistart: bool = False,
+               rotations: "GroupRotations | None" = None) -> list[FitResult]:
     """Fit chains that share a joint count to every frame.
 
     Parameters
@@ -340,12 +348,16 @@ def fit_chains(chains: list[Chain], data: FitData, lo_rad: np.ndarray, hi_rad: n
         Also restart every frame from the reference posture, from random angles
         within the bounds and from its neighbours' solutions, keeping the best.
         Improvements are counted in the result.
+    rotations : GroupRotations, optional
+        The Procrustes table of ``data`` for the chains' common shape, to
+        share between calls.
     """
     opts = options or SolverOptions()
     lo_ccw, hi_ccw = -np.asarray(hi_rad, float), -np.asarray(lo_rad, float)
     bt = _coefficients(chains, data, lo_ccw, hi_ccw)
     t = data.n_frames
-    rotations = GroupRotations(chains[0].shape, data) if _same_shape(chains) else None
+    if rotations is None and _same_shape(chains):
+        rotations = GroupRotations(chains[0].shape, data)
     u0 = np.concatenate([-procrustes_start(ch, data, rotations) for ch in chains], axis=0)
     u, energy, conv, iters = bt.solve(u0, opts)
     improved = np.zeros(bt.size, dtype=bool)

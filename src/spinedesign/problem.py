@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .errors import DataError, ProblemError
 from .fit import FitData
+from .search import Group
 from .io import read_trial
 from .markers import SpinePoint, parse_markers, spine_positions
 from .plane import Planarity, PlaneOptions, SagittalFrame, estimate_frame, planarity
@@ -178,7 +179,7 @@ class Study:
     trials: tuple[LoadedTrial, ...]
     frames: dict[str, SagittalFrame]  # per subject, trial or "study" (see PlaneSpec.per)
     planarity: Planarity
-    reference: np.ndarray  # (M, 2), m
+    references: dict[str, np.ndarray]  # per subject, (M, 2), m
     constraints: Constraints
 
     @property
@@ -193,13 +194,19 @@ class Study:
     def subjects(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(t.subject for t in self.trials))
 
+    @property
+    def reference(self) -> np.ndarray:
+        """The robot's reference posture: the mean of the subjects', (M, 2), m."""
+        return np.mean(list(self.references.values()), axis=0)
+
     def fit_data(self, subject: str | None = None) -> FitData:
         """All frames (of one subject, if given) as one FitData."""
         chosen = [t for t in self.trials if subject is None or t.subject == subject]
         return FitData.from_trials([t.xy for t in chosen], [t.name for t in chosen])
 
-    def trial_subjects(self) -> tuple[str, ...]:
-        return tuple(t.subject for t in self.trials)
+    def groups(self) -> list[Group]:
+        """One search group per subject: its frames and its reference posture."""
+        return [Group(s, self.fit_data(s), self.references[s]) for s in self.subjects]
 
 
 def load_study(spec: ProblemSpec) -> Study:
@@ -243,8 +250,9 @@ def load_study(spec: ProblemSpec) -> Study:
         loaded.append(LoadedTrial(name, ts.subject, ts.motion or name, spec.resolve(ts.file), trial, xy,
                                   frames[key]))
     static_key = keys[0]
-    reference = _reference(spec, frames[static_key], loaded, static)
-    return Study(spec, points, tuple(loaded), frames, plan, reference, Constraints.from_spec(spec.constraints))
+    references = {subj: _reference(spec, frames[static_key], [t for t in loaded if t.subject == subj], static)
+                  for subj in dict.fromkeys(t.subject for t in loaded)}
+    return Study(spec, points, tuple(loaded), frames, plan, references, Constraints.from_spec(spec.constraints))
 
 
 def _plane_key(per: str, subject: str, trial: str) -> str:
@@ -273,8 +281,9 @@ def _check_unique(names: list[str]) -> None:
 
 def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial],
                static: np.ndarray | None) -> np.ndarray:
-    """The reference posture, shape (M, 2), in the base frame. A static trial
-    is projected with the first trial's plane."""
+    """One subject's reference posture, shape (M, 2), in the base frame, from
+    its trials. A static trial (one for the study) is projected with the
+    first trial's plane."""
     kind = spec.reference.kind
     if kind == "static":
         xy = frame.project(static)

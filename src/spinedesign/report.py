@@ -19,6 +19,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
@@ -111,7 +112,8 @@ def design_dict(study: Study, result: SearchResult, design: Design) -> dict:
                    "search_seconds": round(result.elapsed_s, 3)},
         "plane": {"per": study.spec.plane.per, "frames": {k: f.to_dict() for k, f in study.frames.items()}},
         "planarity": study.planarity.rows(),
-        "reference_mm": np.round(study.reference * 1000, 3).tolist(),
+        "reference_mm": np.round(result.reference * 1000, 3).tolist(),
+        "subject_reference_mm": {k: np.round(v * 1000, 3).tolist() for k, v in study.references.items()},
         "markers": list(study.marker_names),
         "problem": study.spec.model_dump(mode="json"),
         "versions": _versions(),
@@ -142,7 +144,7 @@ def plot_error_vs_joints(result: SearchResult, path: Path) -> None:
     ks = sorted(result.best)
     ax.plot(ks, [result.best[k].fit.rms_m * 1000 for k in ks], "o-", color="C0", lw=2, label="best (all subjects)",
             zorder=3)
-    subjects = list(result.scores[0].subject_mse_m2)
+    subjects = list(result.groups)
     if len(subjects) > 1:
         for i, subj in enumerate(subjects):
             vals = []
@@ -157,6 +159,9 @@ def plot_error_vs_joints(result: SearchResult, path: Path) -> None:
     ax.set_xlabel("number of movable joints")
     ax.set_ylabel("RMS marker error (mm)")
     ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+    ax.tick_params(axis="y", which="minor", labelsize=7)
     ax.set_xticks(ks)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
@@ -169,8 +174,9 @@ def plot_error_vs_joints(result: SearchResult, path: Path) -> None:
 def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
     """Fig. 7: measured (black stars) vs fitted (blue) postures of the best
     structure for each joint count, joints as red circles, at the frame of
-    deepest flexion and one of deepest extension."""
-    data = study.fit_data()
+    deepest flexion and the one of deepest extension of the first subject."""
+    group = 0
+    data = study.groups()[group].data
     xy = data.xy
     top = xy[:, -1, 0] - xy[:, 0, 0]
     frames = [int(np.nanargmax(top)), int(np.nanargmin(top))]
@@ -180,7 +186,7 @@ def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
     for r, t in enumerate(frames):
         for c, k in enumerate(ks):
             ax = axes[r, c]
-            fit = result.best[k].fit
+            fit = result.best[k].fit.parts[group]
             p = forward(fit.chain, fit.q[t:t + 1])[0] * 1000
             cj = joint_positions(fit.chain, fit.q[t:t + 1])[0] * 1000
             m = xy[t] * 1000
@@ -192,12 +198,12 @@ def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
             if r == 0:
                 ax.set_title(f"{k} joint{'s' if k > 1 else ''}\n{result.best[k].label}", fontsize=7)
             if c == 0:
-                ax.set_ylabel(f"{data.trial_names[data.trial_of_frame[t]]} t={t}\ny (mm)", fontsize=7)
+                ax.set_ylabel(f"{data.trial_names[data.trial_of_frame[t]]} frame {t}\ny (mm)", fontsize=7)
             if r == len(frames) - 1:
                 ax.set_xlabel("x forward (mm)", fontsize=7)
             ax.tick_params(labelsize=6)
     axes[0, 0].legend(fontsize=6, loc="lower left")
-    fig.suptitle("Measured vs fitted postures (cf. paper Fig. 7)", fontsize=10)
+    fig.suptitle(f"Measured vs fitted postures, subject {result.groups[group]} (cf. paper Fig. 7)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -1,9 +1,10 @@
 """The search over structures: which marker sites carry the joints.
 
 Paper mode (Sec. II.C): every structure of 1..N joints among the M-1 sites
-(markers 0..M-2) is fitted to every frame; a structure is feasible when every
-joint-to-joint distance in the reference posture is at least the minimum link
-length. For each joint count the feasible structure with the lowest error is
+(markers 0..M-2) is fitted to every frame, each subject with links copied from
+its own reference posture (as the paper fits each subject); a structure is
+feasible when every joint-to-joint distance in the mean reference posture is
+at least the minimum link length. For each joint count the feasible structure with the lowest error is
 the best; the design is the fewest joints whose best RMS lies within
 ``tolerance`` of the best RMS with the most joints allowed.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 from .chain import Chain, Structure
 from .errors import InfeasibleError, ProblemError
-from .fit import FitData, FitResult, SolverOptions, fit_chains
+from .fit import FitData, FitResult, GroupRotations, SolverOptions, fit_chains
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,69 @@ class SearchOptions:
 
 
 @dataclass(frozen=True)
+class Group:
+    """Frames that share one reference posture: usually one subject's trials.
+
+    Attributes
+    ----------
+    name : str
+    data : FitData
+        The group's frames, sagittal, metres.
+    reference : np.ndarray
+        The group's reference posture, shape (M, 2), metres: in the paper's
+        model every link is a rigid copy of it.
+    """
+
+    name: str
+    data: FitData
+    reference: np.ndarray
+
+
+@dataclass(frozen=True)
+class PooledFit:
+    """One structure fitted to every group, each with its own reference
+    posture; errors pool every observed sample of every group."""
+
+    parts: tuple[FitResult, ...]
+
+    @property
+    def sse_m2(self) -> float:
+        return float(sum(p.sse_m2 for p in self.parts))
+
+    @property
+    def n_samples(self) -> int:
+        return int(sum(p.n_samples for p in self.parts))
+
+    @property
+    def mse_m2(self) -> float:
+        return self.sse_m2 / max(self.n_samples, 1)
+
+    @property
+    def rms_m(self) -> float:
+        return float(np.sqrt(self.mse_m2))
+
+    @property
+    def max_m(self) -> float:
+        return float(max(p.max_m for p in self.parts))
+
+    @property
+    def n_unconverged(self) -> int:
+        return int(sum(p.n_unconverged for p in self.parts))
+
+    @property
+    def converged(self) -> bool:
+        return self.n_unconverged == 0
+
+    @property
+    def restart_improved_frames(self) -> int:
+        return int(sum(p.restart_improved_frames for p in self.parts))
+
+    @property
+    def restart_gain_m2(self) -> float:
+        return float(sum(p.restart_gain_m2 for p in self.parts))
+
+
+@dataclass(frozen=True)
 class StructureScore:
     """One structure's fit and feasibility."""
 
@@ -68,7 +132,7 @@ class StructureScore:
     label: str
     feasible: bool
     shortest_link_m: float
-    fit: FitResult
+    fit: PooledFit
     subject_mse_m2: dict[str, float]
     verified: bool = False
 
@@ -87,11 +151,13 @@ class SearchResult:
     options: SearchOptions
     elapsed_s: float
     max_feasible_joints: int
+    reference: np.ndarray  # (M, 2) the robot's: the mean of the groups' reference postures
+    groups: tuple[str, ...]
 
     def subject_correlation(self) -> dict | None:
         """Pearson and Spearman correlation of the per-structure errors of the
         first two subjects (the paper's Fig. 8b), over every structure."""
-        subjects = list(self.scores[0].subject_mse_m2) if self.scores else []
+        subjects = list(self.groups)
         if len(subjects) < 2 or len(self.scores) < 3:
             return None
         a = np.array([s.subject_mse_m2[subjects[0]] for s in self.scores])
@@ -143,64 +209,62 @@ def check_feasible(reference: np.ndarray, names: tuple[str, ...], options: Searc
     return most
 
 
-def search_structures(data: FitData, reference: np.ndarray, names: tuple[str, ...],
-                      subject_of_trial: tuple[str, ...], options: SearchOptions,
+def search_structures(groups: list[Group], names: tuple[str, ...], options: SearchOptions,
                       progress: Callable[[int, int], None] | None = None) -> SearchResult:
     """Fit every structure of 1..max_joints joints (paper mode) and pick the design.
 
+    Each group (subject) is fitted with links copied from its own reference
+    posture; a structure's error pools every group. Feasibility and the
+    robot's dimensions use the mean of the groups' reference postures.
+
     Parameters
     ----------
-    data : FitData
-        All frames, sagittal, metres.
-    reference : np.ndarray
-        Reference posture, shape (M, 2), metres: every link is a rigid copy of it.
+    groups : list[Group]
     names : tuple[str, ...]
         Marker names, bottom to top.
-    subject_of_trial : tuple[str, ...]
-        Subject of each of ``data.trial_names``.
     options : SearchOptions
     progress : callable, optional
         Called as ``progress(done, total)`` in structures.
     """
     start = time.perf_counter()
+    reference = np.mean([g.reference for g in groups], axis=0)
     most = check_feasible(reference, names, options)
     n_markers = len(reference)
-    groups = [[Structure.at_sites(s, n_markers) for s in combinations(range(n_markers - 1), n)]
+    rotations = [GroupRotations(g.reference, g.data) for g in groups]
+    counts = [[Structure.at_sites(s, n_markers) for s in combinations(range(n_markers - 1), n)]
               for n in range(1, options.max_joints + 1)]
-    total = sum(len(g) for g in groups)
+    total = sum(len(c) for c in counts)
     done = 0
     scores: list[StructureScore] = []
-    for group in groups:
-        n = group[0].n_joints
+    for structures in counts:
+        n = structures[0].n_joints
         lo, hi = np.full(n, options.joint_lo_rad), np.full(n, options.joint_hi_rad)
-        chains = [Chain.paper(s, reference) for s in group]
-        fits = fit_chains(chains, data, lo, hi, options.solver)
-        scores.extend(_score(f, names, reference, options, data, subject_of_trial) for f in fits)
-        done += len(group)
+        per_group = [fit_chains([Chain.paper(s, g.reference) for s in structures], g.data, lo, hi, options.solver,
+                                rotations=rot) for g, rot in zip(groups, rotations)]
+        for k, structure in enumerate(structures):
+            parts = tuple(fits[k] for fits in per_group)
+            scores.append(_score(structure, parts, groups, names, reference, options))
+        done += len(structures)
         if progress:
             progress(done, total)
     best = _best_per_count(scores)
     if options.verify_best:
         contenders = [s for s in scores if s.feasible and
                       s.fit.sse_m2 <= best[s.n_joints].fit.sse_m2 * (1 + options.verify_margin)]
-        verified = {s.structure: _verified(s, data, names, reference, options, subject_of_trial)
-                    for s in contenders}
+        verified = {s.structure: _verified(s, groups, names, reference, options) for s in contenders}
         scores = [verified.get(s.structure, s) for s in scores]
         best = _best_per_count(scores)
     chosen = choose_design(best, options.tolerance)
-    return SearchResult(tuple(scores), best, chosen, options, time.perf_counter() - start, most)
+    return SearchResult(tuple(scores), best, chosen, options, time.perf_counter() - start, most, reference,
+                        tuple(g.name for g in groups))
 
 
-def _score(fit: FitResult, names, reference, options: SearchOptions, data: FitData,
-           subject_of_trial: tuple[str, ...], verified: bool = False) -> StructureScore:
-    spacing = joint_spacing(reference, fit.structure.sites)
+def _score(structure: Structure, parts: tuple[FitResult, ...], groups: list[Group], names, reference: np.ndarray,
+           options: SearchOptions, verified: bool = False) -> StructureScore:
+    spacing = joint_spacing(reference, structure.sites)
     feasible = spacing >= options.min_link_m - 1e-12
-    per_subject: dict[str, float] = {}
-    for subj in dict.fromkeys(subject_of_trial):
-        sel = np.array([s == subj for s in subject_of_trial])
-        n = fit.trial_samples[sel].sum()
-        per_subject[subj] = float(fit.trial_sse_m2[sel].sum() / n) if n else float("nan")
-    return StructureScore(fit.structure, fit.structure.label(names), bool(feasible), spacing, fit, per_subject,
+    per_subject = {g.name: p.mse_m2 for g, p in zip(groups, parts)}
+    return StructureScore(structure, structure.label(names), bool(feasible), spacing, PooledFit(parts), per_subject,
                           verified)
 
 
@@ -216,15 +280,16 @@ def _best_per_count(scores: list[StructureScore]) -> dict[int, StructureScore]:
     return best
 
 
-def _verified(score: StructureScore, data: FitData, names, reference, options: SearchOptions,
-              subject_of_trial) -> StructureScore:
+def _verified(score: StructureScore, groups: list[Group], names, reference, options: SearchOptions) -> StructureScore:
     n = score.n_joints
     lo, hi = np.full(n, options.joint_lo_rad), np.full(n, options.joint_hi_rad)
-    fit = fit_chains([score.fit.chain], data, lo, hi, options.solver, multistart=True)[0]
+    parts = tuple(fit_chains([part.chain], g.data, lo, hi, options.solver, multistart=True)[0]
+                  for part, g in zip(score.fit.parts, groups))
+    fit = PooledFit(parts)
     if fit.restart_improved_frames:
         log.warning("structure %s: restarts improved %d frame(s) by %.3g m^2 in all",
                     score.label, fit.restart_improved_frames, fit.restart_gain_m2)
-    return _score(fit, names, reference, options, data, subject_of_trial, verified=True)
+    return _score(score.structure, parts, groups, names, reference, options, verified=True)
 
 
 def choose_design(best: dict[int, StructureScore], tolerance: float) -> StructureScore:
