@@ -32,7 +32,7 @@ N_MAT = 4
 _MAX_DAMP = 1e8
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _evaluate(u, coef, pairs, vec, mat, grad_row, hess_row, want):
     """Cost of one problem at u (n,).
 
@@ -284,15 +284,24 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
                 small = True
                 break
             damp = 1e-8 if damp == 0.0 else damp * 10.0
+        if small and slope <= 0.0:
+            # A Newton step this small lands within rounding of the minimum
+            # (quadratic convergence); its cost is the model's to O(|d|^3).
+            quad = 0.0
+            for a in range(n):
+                for b in range(n):
+                    quad += vec[_D, a] * mat[_H, a, b] * vec[_D, b]
+                x[a] = min(max(x[a] + vec[_D, a], bounds[0, a]), bounds[1, a])
+            e = e + slope + 0.5 * quad
+            done = True
+            break
         frac = 1.0
         accepted = False
         e_new = e
         for _ in range(30):
             for a in range(n):
                 trial[a] = min(max(x[a] + frac * vec[_D, a], bounds[0, a]), bounds[1, a])
-            # A Newton step this small lands within rounding of the minimum
-            # (quadratic convergence): only its cost is needed. Otherwise take
-            # derivatives at the trial point too: it is usually accepted.
+            # Derivatives at the trial point too: it is usually accepted.
             e_new = _evaluate(trial, coef, pairs, vec, mat, _G2, _H2, 0 if small else 1)
             if e_new <= e + 1e-4 * frac * slope + slack:
                 accepted = True
