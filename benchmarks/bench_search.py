@@ -372,10 +372,10 @@ def main(argv: list[str] | None = None) -> int:
         for ch in chains:
             st = ch.structure.sites
             base = frame_costs(ch, q_by_sites[st], data.xy[on_frames])
-            mine = frame_costs(score_of[st].fit.chain, score_of[st].fit.q[on_frames], data.xy[on_frames])
+            mine = frame_costs(score_of[st].fit.parts[0].chain, score_of[st].fit.parts[0].q[on_frames], data.xy[on_frames])
             entry = {"vs_verify_false": compare(mine, base, on_frames, labels[st], args.equal_rtol)}
             if st in score_ver:
-                mine_v = frame_costs(score_ver[st].fit.chain, score_ver[st].fit.q[on_frames], data.xy[on_frames])
+                mine_v = frame_costs(score_ver[st].fit.parts[0].chain, score_ver[st].fit.parts[0].q[on_frames], data.xy[on_frames])
                 entry["vs_verify_true"] = compare(mine_v, base, on_frames, labels[st], args.equal_rtol)
             q = q_by_sites[st]
             entry["bound_violation_rad"] = float(max(0.0, (lo - q).max(), (q - hi).max()))
