@@ -182,7 +182,10 @@ def main(argv: list[str] | None = None) -> int:
         _error("aborted")
         return 130
     except typer.TyperException as exc:  # usage errors: unknown option, bad value
-        _error(getattr(exc, "format_message", lambda: str(exc))())
+        message = getattr(exc, "format_message", lambda: str(exc))()
+        if type(exc).__name__ == "NoArgsIsHelpError" or not message.strip():
+            return 0  # the help is printed already
+        _error(message)
         return 2
     except SolverError as exc:
         _error(f"internal solver failure, nothing was written: {exc}")
