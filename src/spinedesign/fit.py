@@ -122,8 +122,30 @@ class SolverOptions:
     extra: dict = field(default_factory=dict)
 
 
+class ErrorSummary:
+    """Derived errors of anything with ``sse_m2``, ``n_samples`` and
+    ``n_unconverged``."""
+
+    sse_m2: float
+    n_samples: int
+    n_unconverged: int
+
+    @property
+    def mse_m2(self) -> float:
+        """Mean squared marker distance, m^2 (the paper's average squared error)."""
+        return self.sse_m2 / max(self.n_samples, 1)
+
+    @property
+    def rms_m(self) -> float:
+        return float(np.sqrt(self.mse_m2))
+
+    @property
+    def converged(self) -> bool:
+        return self.n_unconverged == 0
+
+
 @dataclass(frozen=True)
-class FitResult:
+class FitResult(ErrorSummary):
     """The fit of one structure to all frames.
 
     Angles are forward-positive radians relative to the lower link; errors are
@@ -142,19 +164,6 @@ class FitResult:
     iterations: int
     restart_improved_frames: int = 0
     restart_gain_m2: float = 0.0
-
-    @property
-    def mse_m2(self) -> float:
-        """Mean squared marker distance, m^2 (the paper's average squared error)."""
-        return self.sse_m2 / max(self.n_samples, 1)
-
-    @property
-    def rms_m(self) -> float:
-        return float(np.sqrt(self.mse_m2))
-
-    @property
-    def converged(self) -> bool:
-        return self.n_unconverged == 0
 
 
 # --------------------------------------------------------------------------- #

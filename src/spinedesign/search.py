@@ -21,7 +21,7 @@ import numpy as np
 
 from .chain import Chain, Structure
 from .errors import InfeasibleError, ProblemError
-from .fit import FitData, FitResult, GroupRotations, SolverOptions, fit_chains
+from .fit import ErrorSummary, FitData, FitResult, GroupRotations, SolverOptions, fit_chains
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +81,7 @@ class Group:
 
 
 @dataclass(frozen=True)
-class PooledFit:
+class PooledFit(ErrorSummary):
     """One structure fitted to every group, each with its own reference
     posture; errors pool every observed sample of every group."""
 
@@ -96,24 +96,12 @@ class PooledFit:
         return int(sum(p.n_samples for p in self.parts))
 
     @property
-    def mse_m2(self) -> float:
-        return self.sse_m2 / max(self.n_samples, 1)
-
-    @property
-    def rms_m(self) -> float:
-        return float(np.sqrt(self.mse_m2))
-
-    @property
     def max_m(self) -> float:
         return float(max(p.max_m for p in self.parts))
 
     @property
     def n_unconverged(self) -> int:
         return int(sum(p.n_unconverged for p in self.parts))
-
-    @property
-    def converged(self) -> bool:
-        return self.n_unconverged == 0
 
     @property
     def restart_improved_frames(self) -> int:
