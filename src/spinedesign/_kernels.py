@@ -351,18 +351,27 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
         state = np.zeros(n, dtype=np.int64)
         x = np.empty(n)
         prev = np.empty(n)
+        prev2 = np.empty(n)
+        guess = np.empty(n)
         for k in range(chunk * block, min(n_prob, (chunk + 1) * block)):
             t = _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef)
             for a in range(n):
                 x[a] = min(max(u[k, a], bounds[0, a]), bounds[1, a])
             if k > chunk * block and problems[k - 1] == problems[k] - 1 and t > 0 and segment[t] == segment[t - 1]:
-                # Frames follow each other closely: the previous optimum is
-                # usually the better start (it also keeps the solution on one
-                # branch through a motion).
-                if _evaluate(prev, coef, pairs, vec, mat, _G, _H, 0) < _evaluate(x, coef, pairs, vec, mat, _G, _H, 0):
-                    x[:] = prev
+                # Frames follow each other closely: the previous optima,
+                # extrapolated linearly when two are at hand, are usually the
+                # better start (and keep the solution on one branch through a
+                # motion).
+                if k > chunk * block + 1 and problems[k - 2] == problems[k] - 2 and segment[t - 1] == segment[t - 2]:
+                    for a in range(n):
+                        guess[a] = min(max(2.0 * prev[a] - prev2[a], bounds[0, a]), bounds[1, a])
+                else:
+                    guess[:] = prev
+                if _evaluate(guess, coef, pairs, vec, mat, _G, _H, 0) < _evaluate(x, coef, pairs, vec, mat, _G, _H, 0):
+                    x[:] = guess
             e, it, ok = _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol)
             u[k, :] = x
+            prev2[:] = prev
             prev[:] = x
             converged[k] = ok
             iterations[k] = it

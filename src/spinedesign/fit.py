@@ -13,10 +13,11 @@ therefore a small trigonometric polynomial::
     E(psi) = K + 2 sum_{b<b'} (alpha_bb' cos(psi_b' - psi_b) - beta_bb' sin(psi_b' - psi_b))
                - 2 sum_b (gamma_b cos psi_b - delta_b sin psi_b)
 
-whose coefficients come from the geometry and the data by two matrix products
-over all frames. Each Newton step then costs O(n^2) per frame, independent of
-the number of markers, and all frames of all structures with the same joint
-count are solved together as one batch. The coefficients are checked against
+whose coefficients come from the geometry and the data by a few matrix
+products over all frames. Each Newton step then costs O(n^2) per frame,
+independent of the number of markers, and all frames of all structures with
+the same joint count are solved in one call of the compiled kernels of
+:mod:`spinedesign._kernels`, in parallel. The coefficients are checked against
 the chain's own forward kinematics (:mod:`spinedesign.chain`) in the tests and
 every reported error is recomputed from the forward kinematics.
 
@@ -27,9 +28,8 @@ chain's forward-positive ones (``q = -psi``).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
-from functools import cached_property
-from functools import lru_cache
+from dataclasses import dataclass, replace
+from functools import cached_property, lru_cache
 from itertools import combinations
 
 import numpy as np
@@ -119,7 +119,6 @@ class SolverOptions:
     step_tol_rad: float = 1e-7
     n_random_starts: int = 3
     seed: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 class ErrorSummary:
