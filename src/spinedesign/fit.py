@@ -107,8 +107,9 @@ class SolverOptions:
         Newton iterations per frame.
     step_tol_rad : float
         A frame has converged when its full Newton step moves no angle more
-        than this; with quadratic convergence the remaining error is then of
-        order this squared.
+        than this. That step is still taken, and with quadratic convergence
+        the remaining angle error is of order its square (1e-10 rad), far
+        below anything a cost in m^2 can resolve.
     n_random_starts : int
         Random restarts per frame in the multi-start check.
     seed : int
@@ -116,7 +117,7 @@ class SolverOptions:
     """
 
     max_iter: int = 60
-    step_tol_rad: float = 1e-7
+    step_tol_rad: float = 1e-5
     n_random_starts: int = 3
     seed: int = 0
 
