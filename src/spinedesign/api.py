@@ -8,13 +8,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
 from .design import Design, check_design, make_design
 from .errors import OutputError, ProblemError
 from .fit import SolverOptions
 from .io import read_trial, summarize
-from .markers import parse_markers, spine_positions
+from .markers import parse_markers, spine_length, spine_positions
 from .plane import PlaneOptions, estimate_frame, planarity
 from .problem import ProblemSpec, Study, load_study, problem_from_dict, read_problem
 from .report import check_output_dir, write_outputs
@@ -163,8 +162,6 @@ def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", for
             info["plane"] = frame.to_dict()
             info["planarity"] = plan.rows()
             info["planar"] = plan.planar
-            xy = frame.project(spine)
-            info["spine_length_mm"] = float(np.nanmedian(np.nansum(
-                np.linalg.norm(np.diff(xy, axis=1), axis=-1), axis=1)) * 1000)
+            info["spine_length_mm"] = spine_length(frame.project(spine)) * 1000
         out.append(info)
     return out

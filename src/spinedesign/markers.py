@@ -103,3 +103,13 @@ def spine_positions(trial: Trial, points: tuple[SpinePoint, ...]) -> np.ndarray:
 def _list(labels: tuple[str, ...], most: int = 12) -> str:
     shown = ", ".join(labels[:most])
     return shown + (f", ... ({len(labels)} in all)" if len(labels) > most else "")
+
+
+def spine_length(positions: np.ndarray) -> float:
+    """Typical length of the spine along its points: the median over frames of
+    the summed distances between consecutive points, metres. ``positions`` is
+    (n_frames, M, D), NaN where missing; frames without any complete pair do
+    not count. NaN if no frame has one."""
+    seg = np.linalg.norm(np.diff(positions, axis=1), axis=-1)  # (T, M-1)
+    measured = ~np.isnan(seg).all(axis=1)
+    return float(np.nanmedian(np.nansum(seg, axis=1)[measured])) if measured.any() else float("nan")

@@ -21,7 +21,7 @@ from .errors import DataError, ProblemError
 from .fit import FitData
 from .search import Group
 from .io import read_trial
-from .markers import SpinePoint, parse_markers, spine_positions
+from .markers import SpinePoint, parse_markers, spine_length, spine_positions
 from .plane import Planarity, PlaneOptions, SagittalFrame, estimate_frame, planarity
 from .trial import Trial
 
@@ -260,8 +260,7 @@ def _plane_key(per: str, subject: str, trial: str) -> str:
 
 
 def _check_length(path: Path, spine: np.ndarray, points: tuple[SpinePoint, ...]) -> None:
-    seg = np.linalg.norm(np.diff(spine, axis=1), axis=-1)  # (T, M-1)
-    length = np.nanmedian(np.nansum(seg, axis=1)[~np.isnan(seg).all(axis=1)])
+    length = spine_length(spine)
     lo, hi = SPINE_LENGTH_RANGE_M
     if not np.isfinite(length):
         raise DataError(f"{path}: no frame has two spine markers at once")
