@@ -335,7 +335,8 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
     ``step_tol`` or when no step lowers the cost beyond rounding. Warm start
     across frames: when problem k - 1 is the previous frame of the same chain
     and ``segment`` (T,) puts both in one trial, problem k starts from
-    whichever of u[k] and problem k - 1's optimum costs less.
+    whichever costs less of u[k] and the previous optimum (linearly
+    extrapolated from the two previous optima when both are at hand).
     Returns (converged (K,) bool, iterations (K,) int, energy (K,))."""
     n_prob, n = u.shape
     converged = np.zeros(n_prob, dtype=np.bool_)
