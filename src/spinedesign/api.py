@@ -9,7 +9,10 @@ from pathlib import Path
 from typing import Callable
 
 
-from .design import Design, check_design, make_design
+from .chain import Structure
+from .design import Design, check_design, make_design, make_free_design
+from .design_fit import DesignOptions, fit_design
+from .design_search import DesignSearchOptions, DesignSearchResult, search_designs
 from .errors import OutputError, ProblemError
 from .fit import SolverOptions
 from .io import read_trial, summarize
@@ -44,6 +47,13 @@ class Overrides:
     plane_per: str | None = None
     tolerance_pct: float | None = None
     mode: str | None = None
+    max_depth_mm: float | None = None
+    max_speed_deg_s: float | None = None
+    objective: str | None = None
+    smooth: float | None = None
+    joints: str | None = None
+    verify: bool | None = None
+    per_subject: bool | None = None
 
 
 def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
@@ -104,9 +114,19 @@ def _apply(raw: dict, o: Overrides) -> dict:
     if o.tolerance_pct is not None:
         raw["search"]["tolerance_pct"] = o.tolerance_pct
     if o.mode is not None:
-        if o.mode != "paper":
-            raise ProblemError(f"--mode {o.mode!r}: expected paper (the design optimiser is not built yet)")
+        if o.mode not in ("design", "paper"):
+            raise ProblemError(f"--mode {o.mode!r}: expected design or paper")
         raw["search"]["mode"] = o.mode
+    if o.objective is not None:
+        if o.objective not in ("sum", "worst-trial", "worst_trial"):
+            raise ProblemError(f"--objective {o.objective!r}: expected sum or worst-trial")
+        raw["search"]["objective"] = o.objective.replace("-", "_")
+    for key, value, section in (("max_depth_mm", o.max_depth_mm, "constraints"),
+                                ("max_speed_deg_s", o.max_speed_deg_s, "constraints"),
+                                ("smooth", o.smooth, "search"), ("joints", o.joints, "search"),
+                                ("verify", o.verify, "search"), ("per_subject", o.per_subject, "search")):
+        if value is not None:
+            raw[section][key] = value
     return raw
 
 
@@ -126,14 +146,45 @@ class OptimizeOutcome:
     written: tuple[Path, ...]
 
 
+def design_options(study: Study) -> DesignSearchOptions:
+    """The design-mode search settings of a study, SI units."""
+    c, s = study.constraints, study.spec.search
+    fit = DesignOptions(min_link_m=c.min_link_m, joint_lo_rad=c.joint_lo_rad, joint_hi_rad=c.joint_hi_rad,
+                        max_depth_m=c.max_depth_m, max_speed_rad_s=c.max_speed_rad_s, smooth_weight=s.smooth,
+                        shape_weight=s.shape_weight, objective=s.objective)
+    return DesignSearchOptions(max_joints=c.max_joints, design=fit, tolerance=s.tolerance_pct / 100.0,
+                               verify=s.verify)
+
+
+def parse_joints(text: str, names: tuple[str, ...]) -> Structure:
+    """``--joints A+B+C``: each name is the top marker of the link below a
+    joint (as ``design.json`` lists them), bottom to top."""
+    parts = [p.strip() for p in text.split("+")]
+    starts = []
+    for p in parts:
+        if p not in names:
+            raise ProblemError(f"--joints {text!r}: {p!r} is not a spine marker (markers: {', '.join(names)})")
+        k = names.index(p)
+        if k == len(names) - 1:
+            raise ProblemError(f"--joints {text!r}: {p!r} is the top marker; no link above it")
+        starts.append(k + 1)
+    if any(b <= a for a, b in zip(starts, starts[1:])):
+        raise ProblemError(f"--joints {text!r}: give each joint once, bottom to top")
+    return Structure(len(names), tuple(starts))
+
+
 def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
              progress: Callable[[int, int], None] | None = None) -> OptimizeOutcome:
-    """Load the study, search every structure, dimension the design, check it
-    against its constraints and write the outputs (default
-    ``results/<study>/``)."""
+    """Load the study, search the structures (or fit the one given), dimension
+    the design, check it against its constraints and write the outputs
+    (default ``results/<study>/``)."""
     out = Path(out) if out is not None else Path("results") / spec.name
     check_output_dir(out, force)
     study = load_study(spec)
+    if spec.search.mode == "design":
+        return _optimize_design(study, out, force, progress)
+    if spec.search.joints or spec.search.verify or spec.search.per_subject:
+        raise ProblemError("--joints, --verify and --per-subject need --mode design")
     options = search_options(study)
     result = search_structures(study.groups(), study.marker_names, options, progress)
     design = make_design(result.chosen, study.marker_names, result.reference,
@@ -144,6 +195,36 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     except OSError as exc:
         raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
     return OptimizeOutcome(study, result, design, out, tuple(written))
+
+
+def _optimize_design(study: Study, out: Path, force: bool, progress) -> OptimizeOutcome:
+    options = design_options(study)
+    data, owner = study.pooled()
+    rest = study.reference
+    rate = study.rate_hz if options.design.max_speed_rad_s is not None else None
+    fixed = parse_joints(study.spec.search.joints, study.marker_names) if study.spec.search.joints else None
+    result = search_designs(data, owner, study.subjects, rest, study.marker_names, options, progress,
+                            structures=(fixed,) if fixed else None, rate_hz=rate)
+    if study.spec.search.per_subject and len(study.subjects) > 1:
+        result = with_subject_designs(result, study, options, rate)
+    design = make_free_design(result.chosen, study.marker_names, rest, options.design, rate, data.trial_of_frame)
+    check_design(design)
+    try:
+        written = write_outputs(out, study, result, design, force)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    return OptimizeOutcome(study, result, design, out, tuple(written))
+
+
+def with_subject_designs(result: DesignSearchResult, study: Study, options: DesignSearchOptions,
+                         rate: float | None) -> DesignSearchResult:
+    """The chosen structure fitted to each subject alone (per-subject designs)."""
+    from dataclasses import replace as _replace
+
+    fits = {}
+    for g in study.groups():
+        fits[g.name] = fit_design(result.chosen.structure, g.data, g.reference, options.design, rate_hz=rate)
+    return _replace(result, per_subject=fits)
 
 
 def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", forward: str = "auto",

@@ -128,40 +128,61 @@ class Chain:
 # --------------------------------------------------------------------------- #
 # Kinematics, stated once.
 # --------------------------------------------------------------------------- #
-def _forward_columns(q: list[Any], chain: Chain, ops: Any) -> tuple[list[Any], list[Any]]:
-    """Forward kinematics over columns of angles.
-
-    ``q[a]`` is joint a's angle: a numpy array over frames or a CasADi scalar.
-    ``ops`` supplies ``cos`` and ``sin``. Returns ``(markers, centres)``: per
-    marker and per joint a pair ``(x, y)`` of expressions of the same kind.
-    """
-    c, r = chain.centres, chain.shape
+def _link_poses(q: list[Any], centres: Any, ops: Any) -> tuple[list[Any], list[Any]]:
+    """Moved joint centres ``c'_a`` and link rotations ``(cos phi_a, -sin phi_a)``
+    of a chain with len(q) joints; pairs of numbers, arrays or CasADi symbols."""
+    c = centres
     zero = q[0] * 0.0
     phi = zero
-    rotations: list[tuple[Any, Any]] = []  # (cos phi_a, sin phi_a)
-    moved: list[tuple[Any, Any]] = []  # c'_a
-    for a in range(chain.n_joints):
+    rotations: list[tuple[Any, Any]] = []
+    moved: list[tuple[Any, Any]] = []
+    for a in range(len(q)):
         if a == 0:
-            moved.append((zero + c[0, 0], zero + c[0, 1]))
+            moved.append((zero + c[0][0], zero + c[0][1]))
         else:
-            dx, dy = c[a] - c[a - 1]
+            dx, dy = c[a][0] - c[a - 1][0], c[a][1] - c[a - 1][1]
             (px, py), (cp, sp) = moved[a - 1], rotations[a - 1]
             moved.append((px + cp * dx - sp * dy, py + sp * dx + cp * dy))
         phi = phi + q[a]
         # Clockwise in (x forward, y up), so that a positive angle bends forward.
         rotations.append((ops.cos(phi), -ops.sin(phi)))
-    markers: list[tuple[Any, Any]] = []
-    link = chain.structure.link_of_marker
-    for i in range(chain.structure.n_markers):
-        a = int(link[i])
-        if a == 0:
-            markers.append((zero + r[i, 0], zero + r[i, 1]))
-            continue
-        ca, sa = rotations[a - 1]
-        ox, oy = moved[a - 1]
-        dx, dy = r[i] - c[a - 1]
-        markers.append((ox + ca * dx - sa * dy, oy + sa * dx + ca * dy))
+    return moved, rotations
+
+
+def _on_link(point: Any, a: int, centres: Any, moved: list[Any], rotations: list[Any]) -> tuple[Any, Any]:
+    """Where a point of the reference posture that rides on link ``a`` (1..n;
+    0 is the base) is: ``c'_a + Rot(phi_a) (r - c_a)``."""
+    if a == 0:
+        return point[0], point[1]
+    ca, sa = rotations[a - 1]
+    ox, oy = moved[a - 1]
+    dx, dy = point[0] - centres[a - 1][0], point[1] - centres[a - 1][1]
+    return ox + ca * dx - sa * dy, oy + sa * dx + ca * dy
+
+
+def _forward_columns(q: list[Any], structure: Structure, centres: Any, shape: Any,
+                     ops: Any) -> tuple[list[Any], list[Any]]:
+    """Forward kinematics over columns of angles.
+
+    ``q[a]`` is joint a's angle: a numpy array over frames or a CasADi scalar.
+    ``centres[a]`` and ``shape[i]`` are ``(x, y)`` pairs of numbers or CasADi
+    symbols (the geometry may itself be a decision variable). ``ops`` supplies
+    ``cos`` and ``sin``. Returns ``(markers, centres)``: per marker and per
+    joint a pair ``(x, y)`` of expressions of the same kind.
+    """
+    moved, rotations = _link_poses(q, centres, ops)
+    zero = q[0] * 0.0
+    link = structure.link_of_marker
+    markers = []
+    for i in range(structure.n_markers):
+        x, y = _on_link(shape[i], int(link[i]), centres, moved, rotations)
+        markers.append((zero + x, zero + y))
     return markers, moved
+
+
+def _chain_columns(q: np.ndarray, chain: Chain) -> tuple[list[Any], list[Any]]:
+    return _forward_columns([q[:, a] for a in range(chain.n_joints)], chain.structure,
+                            [tuple(p) for p in chain.centres], [tuple(p) for p in chain.shape], _NUMPY_OPS)
 
 
 _NUMPY_OPS = SimpleNamespace(cos=np.cos, sin=np.sin)
@@ -182,14 +203,14 @@ def forward(chain: Chain, q: np.ndarray) -> np.ndarray:
         Shape (n_frames, M, 2), metres.
     """
     q = np.atleast_2d(np.asarray(q, dtype=float))
-    markers, _ = _forward_columns([q[:, a] for a in range(chain.n_joints)], chain, _NUMPY_OPS)
+    markers, _ = _chain_columns(q, chain)
     return _stack_points(markers, len(q))
 
 
 def joint_positions(chain: Chain, q: np.ndarray) -> np.ndarray:
     """Moved joint centres, shape (n_frames, n_joints, 2), metres."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
-    _, moved = _forward_columns([q[:, a] for a in range(chain.n_joints)], chain, _NUMPY_OPS)
+    _, moved = _chain_columns(q, chain)
     return _stack_points(moved, len(q))
 
 
@@ -227,6 +248,50 @@ def casadi_forward(chain: Chain):
     import casadi as ca
 
     q = ca.SX.sym("q", chain.n_joints)
-    markers, _ = _forward_columns([q[a] for a in range(chain.n_joints)], chain, ca)
+    markers, _ = _forward_columns([q[a] for a in range(chain.n_joints)], chain.structure,
+                                  [tuple(p) for p in chain.centres], [tuple(p) for p in chain.shape], ca)
     p = ca.vertcat(*[ca.horzcat(x, y) for x, y in markers])
     return ca.Function("chain_forward", [q], [p], ["q"], ["p"])
+
+
+def casadi_structure_forward(structure: Structure):
+    """CasADi function ``p = f(q, c, r)`` for one frame with the geometry as an
+    input: angles q (n,), joint centres c (n, 2) and link shape r (M, 2) ->
+    virtual markers p (M, 2). The same kinematics as :func:`forward`."""
+    import casadi as ca
+
+    n, m = structure.n_joints, structure.n_markers
+    q, c, r = ca.SX.sym("q", n), ca.SX.sym("c", n, 2), ca.SX.sym("r", m, 2)
+    markers, _ = _forward_columns([q[a] for a in range(n)], structure, [(c[a, 0], c[a, 1]) for a in range(n)],
+                                  [(r[i, 0], r[i, 1]) for i in range(m)], ca)
+    p = ca.vertcat(*[ca.horzcat(x, y) for x, y in markers])
+    return ca.Function("structure_forward", [q, c, r], [p], ["q", "c", "r"], ["p"])
+
+
+def casadi_membership_forward(n_markers: int, n_joints: int):
+    """CasADi function ``p = f(q, c, r, L)`` for one frame of any structure
+    with ``n_joints`` joints: ``L`` (M, n+1) is the 0/1 matrix of which link
+    carries each marker (column 0 the base). One compiled function then
+    serves every structure of a joint count; the kinematics are those of
+    :func:`forward`."""
+    import casadi as ca
+
+    n, m = n_joints, n_markers
+    q, c, r, member = ca.SX.sym("q", n), ca.SX.sym("c", n, 2), ca.SX.sym("r", m, 2), ca.SX.sym("L", m, n + 1)
+    centres = [(c[a, 0], c[a, 1]) for a in range(n)]
+    moved, rotations = _link_poses([q[a] for a in range(n)], centres, ca)
+    rows = []
+    for i in range(m):
+        x = y = 0
+        for a in range(n + 1):
+            px, py = _on_link((r[i, 0], r[i, 1]), a, centres, moved, rotations)
+            x, y = x + member[i, a] * px, y + member[i, a] * py
+        rows.append(ca.horzcat(x, y))
+    return ca.Function("membership_forward", [q, c, r, member], [ca.vertcat(*rows)], ["q", "c", "r", "L"], ["p"])
+
+
+def membership(structure: Structure) -> np.ndarray:
+    """The (M, n+1) 0/1 matrix of which link carries each marker."""
+    out = np.zeros((structure.n_markers, structure.n_joints + 1))
+    out[np.arange(structure.n_markers), structure.link_of_marker] = 1.0
+    return out

@@ -53,7 +53,19 @@ def optimize(
     inputs: list[Path] = typer.Argument(None, help="One problem file (.toml), or recording files. "
                                                    "None: the bundled example study."),
     max_joints: Optional[int] = typer.Option(None, "--max-joints", help="Most movable joints to search [4]."),
-    mode: Optional[str] = typer.Option(None, "--mode", help="Fitting method: paper [paper]."),
+    mode: Optional[str] = typer.Option(None, "--mode", help="design (free joint centres and link shapes, "
+                                                            "whole-trajectory fit) or paper [design]."),
+    joints: Optional[str] = typer.Option(None, "--joints", help="Fit this one structure instead of searching: "
+                                                              "the top marker below each joint, e.g. SACR+T12."),
+    max_depth: Optional[float] = typer.Option(None, "--max-depth", help="Joint centres at most this far in front "
+                                                                       "of the marker line, mm [80]."),
+    max_speed: Optional[float] = typer.Option(None, "--max-speed", help="Maximum joint speed, deg/s [none]."),
+    objective: Optional[str] = typer.Option(None, "--objective", help="sum (every sample) or worst-trial [sum]."),
+    smooth: Optional[float] = typer.Option(None, "--smooth", help="Weight of the temporal-smoothness term [0]."),
+    verify: Optional[bool] = typer.Option(None, "--verify/--no-verify", help="Multi-start check of each joint "
+                                                                         "count's best structure; reports the gap."),
+    per_subject: Optional[bool] = typer.Option(None, "--per-subject/--no-per-subject",
+                                               help="Also fit the chosen structure to each subject alone."),
     markers: Optional[str] = typer.Option(None, "--markers", help="Spine markers bottom to top, e.g. "
                                                                    "'SACR=mean(LPSI,RPSI),T10,C7'."),
     reference: Optional[str] = typer.Option(None, "--reference", help="Reference posture: mean, rest or "
@@ -79,7 +91,9 @@ def optimize(
     overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
                               joint_range_deg=_joint_range(joint_range), reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
-                              tolerance_pct=tolerance, mode=mode)
+                              tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
+                              objective=objective, smooth=smooth, joints=joints, verify=verify,
+                              per_subject=per_subject)
     spec = api.build_problem(list(inputs or []), overrides)
     bar = _LazyBar()
     try:
@@ -114,13 +128,20 @@ class _LazyBar:
 def _print_summary(o: api.OptimizeOutcome) -> None:
     r, d = o.result, o.design
     n_frames = sum(t.xy.shape[0] for t in o.study.trials)
-    out_console.print(f"[bold]{o.study.name}[/]: {len(o.study.trials)} trial(s), {n_frames} frames, "
-                      f"{len(o.study.marker_names)} markers; {len(r.scores)} structures in {r.elapsed_s:.2f} s")
+    mode = o.study.spec.search.mode
+    settled = ""
+    if mode == "design":
+        counts = {k: sum(s.status == k for s in r.scores) for k in ("fitted", "bounded out", "screened out",
+                                                                    "infeasible")}
+        settled = " (" + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ")"
+    out_console.print(f"[bold]{o.study.name}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
+                      f"{len(o.study.marker_names)} markers; {len(r.scores)} structures{settled} "
+                      f"in {r.elapsed_s:.2f} s")
     table = Table(title="best structure per joint count", title_justify="left")
     for col in ("n_joints", "joints", "rms_mm", "max_mm"):
         table.add_column(col, justify="right" if col != "joints" else "left")
     for n, s in sorted(r.best.items()):
-        mark = " *" if s is r.chosen else ""
+        mark = " *" if s.structure == r.chosen.structure else ""
         table.add_row(str(n), s.label + mark, f"{s.fit.rms_m * 1000:.3f}", f"{s.fit.max_m * 1000:.2f}")
     out_console.print(table)
     links = ", ".join(f"{link.start}-{link.end} {link.length_m * 1000:.0f} mm" for link in d.links)

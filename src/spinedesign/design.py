@@ -10,6 +10,7 @@ constraints before anything is written.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,8 @@ class Design:
     mse_m2: float
     max_m: float
     min_link_m: float
-    score: StructureScore
+    score: Any  # StructureScore (paper mode) or DesignScore (design mode)
+    checks: tuple[str, ...] = ()  # mode-specific constraint violations found when it was made
 
 
 def make_design(score: StructureScore, names: tuple[str, ...], reference: np.ndarray,
@@ -96,6 +98,7 @@ def violations(design: Design, tol_rad: float = 1e-9, tol_m: float = 1e-9) -> li
         if link.name == "link" and link.length_m < design.min_link_m - tol_m:
             out.append(f"link {link.start}-{link.end}: {link.length_m * 1000:.1f} mm is shorter than the "
                        f"minimum {design.min_link_m * 1000:g} mm")
+    out.extend(design.checks)
     if not design.score.fit.converged:
         out.append(f"structure {design.label}: {design.score.fit.n_unconverged} frame(s) did not converge")
     if not np.isfinite(design.rms_m):
@@ -109,3 +112,44 @@ def check_design(design: Design) -> None:
     bad = violations(design)
     if bad:
         raise SolverError("design violates its constraints: " + "; ".join(bad))
+
+
+def make_free_design(score, names: tuple[str, ...], rest: np.ndarray, options, rate_hz: float | None = None,
+                     trial_of_frame: np.ndarray | None = None) -> Design:
+    """Dimension a design-mode structure (a :class:`~spinedesign.design_search.DesignScore`).
+
+    Joint centres are the fitted ones in the rest posture, relative to the
+    base marker; links run centre to centre (the base from the base marker,
+    the top link to the top marker's fitted place). The band, min-link and
+    speed constraints are checked here against the fitted values.
+    """
+    from .design_fit import design_violations_of_centres
+
+    fit = score.fit
+    chain = fit.chain
+    structure = chain.structure
+    origin = rest[0]
+    q = fit.q
+    allowed = (options.joint_lo_rad, options.joint_hi_rad)
+    joints = tuple(Joint(names[g - 1], g - 1, chain.centres[a] - origin,
+                         (float(np.min(q[:, a])), float(np.max(q[:, a]))), allowed)
+                   for a, g in enumerate(structure.starts))
+    bounds = [0] + list(structure.starts) + [len(names)]
+    links = []
+    n = structure.n_joints
+    for a in range(n + 1):
+        start = names[0] if a == 0 else f"J{a}"
+        end = f"J{a + 1}" if a < n else names[-1]
+        p0 = rest[0] if a == 0 else chain.centres[a - 1]
+        p1 = chain.centres[a] if a < n else chain.shape[-1]
+        kind = "base" if a == 0 else ("top" if a == n else "link")
+        links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), tuple(names[bounds[a]:bounds[a + 1]])))
+    checks = list(design_violations_of_centres(structure, rest, options, chain.centres))
+    if options.max_speed_rad_s is not None and rate_hz is not None and trial_of_frame is not None:
+        same = trial_of_frame[1:] == trial_of_frame[:-1]
+        speed = np.abs(np.diff(q, axis=0))[same] * rate_hz
+        if speed.size and speed.max() > options.max_speed_rad_s * (1 + 1e-6) + 1e-9:
+            checks.append(f"joint speed {np.rad2deg(speed.max()):.2f} deg/s exceeds "
+                          f"{np.rad2deg(options.max_speed_rad_s):g} deg/s")
+    return Design(score.label, joints, tuple(links), fit.rms_m, fit.mse_m2, fit.max_m, options.min_link_m, score,
+                  tuple(checks))

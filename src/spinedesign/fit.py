@@ -342,7 +342,7 @@ class GroupRotations:
 
 def fit_chains(chains: list[Chain], data: FitData, lo_rad: np.ndarray, hi_rad: np.ndarray,
                options: SolverOptions | None = None, multistart: bool = False,
-               rotations: "GroupRotations | None" = None) -> list[FitResult]:
+               rotations: "GroupRotations | None" = None, start_q: np.ndarray | None = None) -> list[FitResult]:
     """Fit chains that share a joint count to every frame.
 
     Parameters
@@ -360,14 +360,21 @@ def fit_chains(chains: list[Chain], data: FitData, lo_rad: np.ndarray, hi_rad: n
     rotations : GroupRotations, optional
         The Procrustes table of ``data`` for the chains' common shape, to
         share between calls.
+    start_q : np.ndarray, optional
+        Starting angles (n_frames, n_joints), forward-positive rad, for every
+        chain instead of the Procrustes start (a warm start when the geometry
+        has changed a little).
     """
     opts = options or SolverOptions()
     lo_ccw, hi_ccw = -np.asarray(hi_rad, float), -np.asarray(lo_rad, float)
     bt = _coefficients(chains, data, lo_ccw, hi_ccw)
     t = data.n_frames
-    if rotations is None and _same_shape(chains):
+    if rotations is None and start_q is None and _same_shape(chains):
         rotations = GroupRotations(chains[0].shape, data)
-    u0 = np.concatenate([-procrustes_start(ch, data, rotations) for ch in chains], axis=0)
+    if start_q is not None:
+        u0 = np.tile(-np.clip(start_q, lo_rad, hi_rad), (len(chains), 1))
+    else:
+        u0 = np.concatenate([-procrustes_start(ch, data, rotations) for ch in chains], axis=0)
     u, energy, conv, iters = bt.solve(u0, opts)
     improved = np.zeros(bt.size, dtype=bool)
     gain = np.zeros(bt.size)

@@ -77,6 +77,8 @@ class ConstraintSpec(_Strict):
     max_joints: int = Field(default=4, ge=1, le=24)
     min_link_mm: float = Field(default=100.0, ge=0)
     joint_range_deg: tuple[float, float] = (-3.0, 17.0)
+    max_depth_mm: float = Field(default=80.0, ge=0)
+    max_speed_deg_s: float | None = Field(default=None, gt=0)
 
     @field_validator("joint_range_deg")
     @classmethod
@@ -90,8 +92,14 @@ class ConstraintSpec(_Strict):
 
 
 class SearchSpec(_Strict):
-    mode: Literal["paper"] = "paper"
+    mode: Literal["design", "paper"] = "design"
     tolerance_pct: float = Field(default=10.0, ge=0)
+    objective: Literal["sum", "worst_trial"] = "sum"
+    smooth: float = Field(default=0.0, ge=0)
+    shape_weight: float = Field(default=0.01, gt=0)
+    joints: str | None = None
+    verify: bool = False
+    per_subject: bool = False
 
 
 class ProblemSpec(_Strict):
@@ -145,11 +153,15 @@ class Constraints:
     min_link_m: float
     joint_lo_rad: float
     joint_hi_rad: float
+    max_depth_m: float = 0.08
+    max_speed_rad_s: float | None = None
 
     @classmethod
     def from_spec(cls, spec: ConstraintSpec) -> "Constraints":
         lo, hi = np.deg2rad(spec.joint_range_deg)
-        return cls(spec.max_joints, spec.min_link_mm / 1000.0, float(lo), float(hi))
+        speed = None if spec.max_speed_deg_s is None else float(np.deg2rad(spec.max_speed_deg_s))
+        return cls(spec.max_joints, spec.min_link_mm / 1000.0, float(lo), float(hi), spec.max_depth_mm / 1000.0,
+                   speed)
 
 
 @dataclass(frozen=True)
@@ -207,6 +219,23 @@ class Study:
     def groups(self) -> list[Group]:
         """One search group per subject: its frames and its reference posture."""
         return [Group(s, self.fit_data(s), self.references[s]) for s in self.subjects]
+
+    def pooled(self) -> tuple[FitData, np.ndarray]:
+        """Every frame, subject by subject, as one FitData, and each frame's
+        subject index (into ``subjects``)."""
+        chosen = [t for s in self.subjects for t in self.trials if t.subject == s]
+        data = FitData.from_trials([t.xy for t in chosen], [t.name for t in chosen])
+        owner = np.concatenate([np.full(len(t.xy), self.subjects.index(t.subject)) for t in chosen])
+        return data, owner
+
+    @property
+    def rate_hz(self) -> float:
+        """The common sampling rate, Hz; ProblemError if the trials differ."""
+        rates = sorted({round(float(t.trial.rate_hz), 6) for t in self.trials})
+        if len(rates) > 1:
+            raise ProblemError(f"constraints.max_speed_deg_s: the trials have different rates {rates} Hz; "
+                               "resample them to one rate")
+        return rates[0]
 
 
 def load_study(spec: ProblemSpec) -> Study:

@@ -28,6 +28,7 @@ from .chain import forward, joint_positions  # noqa: E402
 from .design import Design  # noqa: E402
 from .errors import OutputError  # noqa: E402
 from .problem import Study  # noqa: E402
+from .design_search import DesignSearchResult  # noqa: E402
 from .search import SearchResult  # noqa: E402
 
 OUTPUT_FILES = ("structures.csv", "design.json", "links.csv", "error_vs_joints.png", "postures.png")
@@ -44,8 +45,10 @@ def check_output_dir(out: Path, force: bool) -> None:
         raise OutputError(f"{out}: {existing[0]} exists; use --force to overwrite")
 
 
-def structures_table(result: SearchResult) -> pd.DataFrame:
+def structures_table(result) -> pd.DataFrame:
     """One row per structure, like the points of Fig. 8a."""
+    if isinstance(result, DesignSearchResult):
+        return _design_structures_table(result)
     rows = []
     for s in result.scores:
         f = s.fit
@@ -69,6 +72,45 @@ def structures_table(result: SearchResult) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _design_structures_table(result: DesignSearchResult) -> pd.DataFrame:
+    """Design mode: every structure, how it was settled (fitted, bounded out,
+    screened out, infeasible), its lower bound and, if fitted, its fit."""
+    rows = []
+    for s in result.scores:
+        f = s.fit
+        n_samples = f.n_samples if f is not None else None
+        best = result.best.get(s.n_joints)
+        row = {
+            "n_joints": s.n_joints,
+            "joints": s.label,
+            "status": s.status,
+            "rms_mm": f.rms_m * 1000 if f is not None else np.nan,
+            "max_mm": f.max_m * 1000 if f is not None else np.nan,
+            "mse_m2": f.mse_m2 if f is not None else np.nan,
+            "bound_rms_mm": (np.sqrt(s.bound_m2 / n_samples) * 1000 if n_samples and np.isfinite(s.bound_m2)
+                             else np.nan),
+            "bound_m2": s.bound_m2,
+            "converged": f.converged if f is not None else np.nan,
+            "iterations": f.iterations if f is not None else np.nan,
+            "best_for_n": best is not None and best.structure == s.structure,
+            "tied_with": ";".join(best.tied_with) if best is not None and best.structure == s.structure else "",
+            "centres_mm": (json.dumps(np.round(f.chain.centres * 1000 - result.rest[0] * 1000, 2).tolist())
+                           if f is not None else ""),
+        }
+        for subj, mse in s.subject_mse_m2.items():
+            row[f"rms_mm_{subj}"] = float(np.sqrt(mse)) * 1000
+        rows.append(row)
+    bound_n = {}
+    for s in result.scores:  # bound RMS needs a sample count; every fit of a study has the same one
+        if s.fit is not None:
+            bound_n = s.fit.n_samples
+            break
+    df = pd.DataFrame(rows)
+    if bound_n:
+        df["bound_rms_mm"] = np.sqrt(df["bound_m2"].astype(float) / bound_n) * 1000
+    return df.drop(columns=["bound_m2"])
+
+
 def links_table(design: Design) -> pd.DataFrame:
     """The link-length table of the design."""
     return pd.DataFrame([{
@@ -77,9 +119,84 @@ def links_table(design: Design) -> pd.DataFrame:
     } for link in design.links])
 
 
-def design_dict(study: Study, result: SearchResult, design: Design) -> dict:
+def _common(study: Study, design: Design) -> dict:
+    deg = np.rad2deg
+    return {
+        "study": study.name,
+        "joints": [j.name for j in design.joints],
+        "n_joints": len(design.joints),
+        "rms_mm": round(design.rms_m * 1000, 4),
+        "mse_m2": design.mse_m2,
+        "max_mm": round(design.max_m * 1000, 3),
+        "centres_mm": [np.round(j.centre_m * 1000, 2).tolist() for j in design.joints],
+        "link_lengths_mm": [round(link.length_m * 1000, 2) for link in design.links if link.name == "link"],
+        "links": links_table(design).to_dict(orient="records"),
+        "range_needed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
+                             (j.range_needed_rad for j in design.joints)],
+        "range_allowed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
+                              (j.range_allowed_rad for j in design.joints)],
+    }
+
+
+def _design_mode_dict(study: Study, result: DesignSearchResult, design: Design) -> dict:
+    fit = design.score.fit
+    best = {str(n): {"joints": s.label, "rms_mm": round(s.fit.rms_m * 1000, 4), "mse_m2": s.fit.mse_m2,
+                     "max_mm": round(s.fit.max_m * 1000, 3), "tied_with": list(s.tied_with),
+                     "centres_mm": np.round((s.fit.chain.centres - result.rest[0]) * 1000, 2).tolist(),
+                     "verification": _verification(s.verification)}
+            for n, s in sorted(result.best.items())}
+    counts = {k: sum(s.status == k for s in result.scores)
+              for k in ("fitted", "bounded out", "screened out", "infeasible")}
+    opts = result.options.design
+    out = {"mode": "design", **_common(study, design)}
+    out.update({
+        "active_constraints": list(fit.active_constraints),
+        "centre_sd_mm": np.round(fit.centre_sd_m * 1000, 3).tolist(),
+        "weakly_determined_joints": [design.joints[a].name for a, sd in enumerate(fit.centre_sd_m) if sd > 0.005],
+        "shape_mm": np.round((fit.chain.shape - result.rest[0]) * 1000, 2).tolist(),
+        "solver": {"method": fit.solver, "status": fit.status, "converged": fit.converged,
+                   "iterations": fit.iterations, "objective": fit.objective, "fit_seconds": round(fit.elapsed_s, 3),
+                   "search_seconds": round(result.elapsed_s, 3)},
+        "constraints": {"min_link_mm": opts.min_link_m * 1000, "max_depth_mm": opts.max_depth_m * 1000,
+                        "joint_range_deg": [float(np.rad2deg(opts.joint_lo_rad)), float(np.rad2deg(opts.joint_hi_rad))],
+                        "max_speed_deg_s": None if opts.max_speed_rad_s is None else float(np.rad2deg(opts.max_speed_rad_s)),
+                        "objective": opts.objective, "smooth": opts.smooth_weight, "shape_weight": opts.shape_weight},
+        "best": best,
+        "search": {**{k.replace(" ", "_"): v for k, v in counts.items()},
+                   "exact": counts["screened out"] == 0,
+                   "tie_tolerance": result.options.tie_tolerance,
+                   "tie_rule": "largest link starts (the marker on a joint stays on the lower link)"},
+        "choice": {"rule": "fewest joints whose best RMS is within tolerance of the best RMS at max_joints",
+                   "tolerance_pct": result.options.tolerance * 100},
+        "verification": _verification(design.score.verification),
+        "subject_correlation": result.subject_correlation(),
+        "per_subject": {k: {"rms_mm": round(f.rms_m * 1000, 4),
+                            "centres_mm": np.round((f.chain.centres - result.rest[0]) * 1000, 2).tolist()}
+                        for k, f in result.per_subject.items()},
+        "trial_rms_mm": {name: round(float(v) * 1000, 4) for name, v in zip(study.pooled()[0].trial_names,
+                                                                           fit.trial_rms_m)},
+        "plane": {"per": study.spec.plane.per, "frames": {k: f.to_dict() for k, f in study.frames.items()}},
+        "planarity": study.planarity.rows(),
+        "rest_mm": np.round(result.rest * 1000, 3).tolist(),
+        "markers": list(study.marker_names),
+        "problem": study.spec.model_dump(mode="json"),
+        "versions": _versions(),
+    })
+    return out
+
+
+def _verification(v) -> dict | None:
+    if v is None:
+        return None
+    return {"starts": v.n_starts, "reported_sse_m2": v.reported_sse_m2, "best_restart_sse_m2": v.best_start_sse_m2,
+            "gap_pct": round(100 * v.gap, 6), "restart_sse_m2": list(v.start_sse_m2)}
+
+
+def design_dict(study: Study, result, design: Design) -> dict:
     """Everything about the chosen design, the best per joint count, the
     problem as run and the versions."""
+    if isinstance(result, DesignSearchResult):
+        return _design_mode_dict(study, result, design)
     deg = np.rad2deg
     best = {str(n): {"joints": s.label, "rms_mm": round(s.fit.rms_m * 1000, 4),
                      "mse_m2": s.fit.mse_m2, "max_mm": round(s.fit.max_m * 1000, 3)}
@@ -129,8 +246,39 @@ def _versions() -> dict:
             "pandas": pd.__version__, "matplotlib": matplotlib.__version__}
 
 
-def plot_error_vs_joints(result: SearchResult, path: Path) -> None:
+def _plot_design_errors(result: DesignSearchResult, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    rng = np.random.default_rng(0)
+    fitted = [s for s in result.scores if s.fit is not None]
+    n_samples = fitted[0].fit.n_samples
+    x = np.array([s.n_joints for s in fitted]) + rng.uniform(-0.12, 0.12, len(fitted))
+    ax.scatter(x, [s.fit.rms_m * 1000 for s in fitted], s=10, color="0.45", label="fitted structures", zorder=2)
+    rest = [s for s in result.scores if s.fit is None and np.isfinite(s.bound_m2) and s.bound_m2 > 0]
+    if rest:
+        xr = np.array([s.n_joints for s in rest]) + rng.uniform(-0.12, 0.12, len(rest))
+        ax.scatter(xr, [np.sqrt(s.bound_m2 / n_samples) * 1000 for s in rest], s=6, marker="^", facecolor="none",
+                   edgecolor="0.75", label="lower bounds of the structures not fitted", zorder=1)
+    ks = sorted(result.best)
+    ax.plot(ks, [result.best[k].fit.rms_m * 1000 for k in ks], "o-", color="C0", lw=2, label="best", zorder=3)
+    c = result.chosen
+    ax.plot([c.n_joints], [c.fit.rms_m * 1000], "*", ms=16, color="C3", label=f"design: {c.label}", zorder=4)
+    ax.set_xlabel("number of movable joints")
+    ax.set_ylabel("RMS marker error (mm)")
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.set_xticks(ks)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title("Design mode: error vs number of joints (cf. paper Fig. 8a)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_error_vs_joints(result, path: Path) -> None:
     """Fig. 8a: every structure as a point, the best per joint count joined."""
+    if isinstance(result, DesignSearchResult):
+        return _plot_design_errors(result, path)
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
     rng = np.random.default_rng(0)
     n = np.array([s.n_joints for s in result.scores])
@@ -171,13 +319,14 @@ def plot_error_vs_joints(result: SearchResult, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
+def plot_postures(study: Study, result, path: Path) -> None:
     """Fig. 7: measured (black stars) vs fitted (blue) postures of the best
     structure for each joint count, joints as red circles, at the frame of
     deepest flexion and the one of deepest extension of the first subject."""
     group = 0
     data = study.groups()[group].data
     xy = data.xy
+    design_mode = isinstance(result, DesignSearchResult)
     top = xy[:, -1, 0] - xy[:, 0, 0]
     frames = [int(np.nanargmax(top)), int(np.nanargmin(top))]
     ks = sorted(result.best)
@@ -186,7 +335,7 @@ def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
     for r, t in enumerate(frames):
         for c, k in enumerate(ks):
             ax = axes[r, c]
-            fit = result.best[k].fit.parts[group]
+            fit = result.best[k].fit if design_mode else result.best[k].fit.parts[group]
             p = forward(fit.chain, fit.q[t:t + 1])[0] * 1000
             cj = joint_positions(fit.chain, fit.q[t:t + 1])[0] * 1000
             m = xy[t] * 1000
@@ -209,7 +358,7 @@ def plot_postures(study: Study, result: SearchResult, path: Path) -> None:
     plt.close(fig)
 
 
-def write_outputs(out: Path, study: Study, result: SearchResult, design: Design, force: bool) -> list[Path]:
+def write_outputs(out: Path, study: Study, result, design: Design, force: bool) -> list[Path]:
     """Write every output into ``out``; returns the paths written."""
     check_output_dir(out, force)
     out.mkdir(parents=True, exist_ok=True)

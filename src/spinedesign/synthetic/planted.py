@@ -109,7 +109,7 @@ def motion_profiles(n_joints: int, rate_hz: float, duration_s: float, rng: np.ra
 
 
 def planted_chain(n_markers: int = 9, sites: tuple[int, ...] = (0, 3, 6), *, spacing_m: float = 0.055,
-                  depth_m: float = 0.0, noise_m: float = 0.001, rate_hz: float = 120.0,
+                  depth_m: float = 0.0, along: float = 0.0, noise_m: float = 0.001, rate_hz: float = 120.0,
                   duration_s: float = 5.0, n_frames: int | None = None,
                   range_deg: tuple[float, float] = (-3.0, 17.0), seed: int = 0) -> PlantedData:
     """Make data from a known chain.
@@ -120,7 +120,8 @@ def planted_chain(n_markers: int = 9, sites: tuple[int, ...] = (0, 3, 6), *, spa
         Number of back markers M.
     sites : tuple[int, ...]
         Joint sites: joint a sits at marker ``sites[a]`` (moved ``depth_m``
-        forward, into the body, when ``depth_m > 0``).
+        forward, into the body, when ``depth_m > 0``, and ``along`` of the
+        way toward the next marker up).
     spacing_m, depth_m, noise_m : float
         Marker spacing, joint depth in front of the marker line and Gaussian
         noise per coordinate, metres.
@@ -135,7 +136,8 @@ def planted_chain(n_markers: int = 9, sites: tuple[int, ...] = (0, 3, 6), *, spa
     rng = np.random.default_rng(seed)
     rest = rest_posture(n_markers, spacing_m)
     structure = Structure.at_sites(tuple(sites), n_markers)
-    centres = rest[list(structure.sites)] + np.array([depth_m, 0.0])
+    lower, upper = rest[list(structure.sites)], rest[list(structure.starts)]
+    centres = lower + along * (upper - lower) + np.array([depth_m, 0.0])
     chain = Chain(structure, centres, rest)
     lo, hi = np.deg2rad(range_deg)
     profiles = motion_profiles(structure.n_joints, rate_hz, duration_s, rng, lo, hi)
