@@ -57,7 +57,7 @@ def test_planted_chain_is_found_at_the_noise_floor(planted_files, tmp_path, caps
     _, files = planted_files
     out = tmp_path / "out"
     markers = ",".join(f"M{i}" for i in range(9))
-    code, stdout, err = run(["optimize", *files, "--markers", markers, "--max-joints", "4", "--plane-per",
+    code, stdout, err = run(["optimize", "--mode", "paper", *files, "--markers", markers, "--max-joints", "4", "--plane-per",
                              "study", "--out", out], capsys)
     assert code == 0, err
     design = json.loads((out / "design.json").read_text())
@@ -77,7 +77,7 @@ def test_planted_chain_is_found_at_the_noise_floor(planted_files, tmp_path, caps
 
 def test_default_study_runs_and_respects_its_constraints(tmp_path, capsys):
     out = tmp_path / "default"
-    code, stdout, err = run(["optimize", "--max-joints", "3", "--out", out], capsys)
+    code, stdout, err = run(["optimize", "--mode", "paper", "--max-joints", "3", "--out", out], capsys)
     assert code == 0, err
     d = json.loads((out / "design.json").read_text())
     assert d["study"] == "default"
@@ -103,7 +103,7 @@ def test_same_input_gives_the_same_output(planted_files, tmp_path, capsys):
     outs = []
     for k in range(2):
         out = tmp_path / f"run{k}"
-        code, _, err = run(["optimize", *files[:2], "--markers", markers, "--max-joints", "2", "--out", out], capsys)
+        code, _, err = run(["optimize", "--mode", "paper", *files[:2], "--markers", markers, "--max-joints", "2", "--out", out], capsys)
         assert code == 0, err
         outs.append(out)
     for name in ("structures.csv", "links.csv"):
@@ -150,21 +150,21 @@ def back(tmp_path) -> tuple[Path, tuple[str, ...], np.ndarray]:
 
 def test_missing_file(tmp_path, capsys):
     out = tmp_path / "out"
-    code, _, err = run(["optimize", tmp_path / "nope.c3d", "--markers", "A,B", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", tmp_path / "nope.c3d", "--markers", "A,B", "--out", out], capsys)
     assert_clean_failure(code, err, out, "nope.c3d")
 
 
 def test_unknown_marker(back, tmp_path, capsys):
     path, _, _ = back
     out = tmp_path / "out"
-    code, _, err = run(["optimize", path, "--markers", "M0,M4,T99", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", path, "--markers", "M0,M4,T99", "--out", out], capsys)
     assert_clean_failure(code, err, out, "T99", "back.trc")
 
 
 def test_duplicate_marker(back, tmp_path, capsys):
     path, _, _ = back
     out = tmp_path / "out"
-    code, _, err = run(["optimize", path, "--markers", "M0,M4,M4", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", path, "--markers", "M0,M4,M4", "--out", out], capsys)
     assert_clean_failure(code, err, out, "M4", "twice")
 
 
@@ -174,7 +174,7 @@ def test_truncated_file(back, tmp_path, capsys):
     text = path.read_text()
     cut.write_text(text[: len(text) // 2])
     out = tmp_path / "out"
-    code, _, err = run(["optimize", cut, "--markers", "M0,M4,M8", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", cut, "--markers", "M0,M4,M8", "--out", out], capsys)
     assert_clean_failure(code, err, out, "cut.trc")
 
 
@@ -182,7 +182,7 @@ def test_corrupt_c3d(tmp_path, capsys):
     bad = tmp_path / "bad.c3d"
     bad.write_bytes(b"\x00\x01garbage" * 100)
     out = tmp_path / "out"
-    code, _, err = run(["optimize", bad, "--markers", "A,B", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", bad, "--markers", "A,B", "--out", out], capsys)
     assert_clean_failure(code, err, out, "bad.c3d")
 
 
@@ -192,7 +192,7 @@ def test_marker_missing_in_every_frame(back, tmp_path, capsys):
     pos[:, 4] = np.nan
     path = _trc(tmp_path, "gap.trc", pos, labels)
     out = tmp_path / "out"
-    code, _, err = run(["optimize", path, "--markers", "M0,M4,M8", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", path, "--markers", "M0,M4,M8", "--out", out], capsys)
     assert_clean_failure(code, err, out, "M4", "every frame")
 
 
@@ -200,14 +200,14 @@ def test_wrong_units(back, tmp_path, capsys):
     _, labels, pos = back
     path = _trc(tmp_path, "units.trc", pos * 1000.0, labels, units="m")  # mm values labelled as metres
     out = tmp_path / "out"
-    code, _, err = run(["optimize", path, "--markers", ",".join(labels), "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", path, "--markers", ",".join(labels), "--out", out], capsys)
     assert_clean_failure(code, err, out, "units.trc", "units")
 
 
 def test_infeasible_constraint(back, tmp_path, capsys):
     path, labels, _ = back
     out = tmp_path / "out"
-    code, _, err = run(["optimize", path, "--markers", ",".join(labels), "--max-joints", "8", "--min-link", "100",
+    code, _, err = run(["optimize", "--mode", "paper", path, "--markers", ",".join(labels), "--max-joints", "8", "--min-link", "100",
                         "--out", out], capsys)
     assert_clean_failure(code, err, out, "--max-joints 8", "100 mm", "at most 4")
 
@@ -225,7 +225,7 @@ def test_infeasible_constraint(back, tmp_path, capsys):
 def test_unknown_option_value(back, tmp_path, capsys, option, value, needle):
     path, labels, _ = back
     out = tmp_path / "out"
-    code, _, err = run(["optimize", path, "--markers", ",".join(labels), f"{option}={value}", "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", path, "--markers", ",".join(labels), f"{option}={value}", "--out", out], capsys)
     assert_clean_failure(code, err, out, needle)
 
 
@@ -233,11 +233,11 @@ def test_bad_problem_file(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nmarkers = ["A", "B"]\n[[trials]]\nfile = "a.trc"\nsubjekt = "S1"\n')
     out = tmp_path / "out"
-    code, _, err = run(["optimize", bad, "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", bad, "--out", out], capsys)
     assert_clean_failure(code, err, out, "bad.toml", "subjekt")
     broken = tmp_path / "broken.toml"
     broken.write_text("name = \n")
-    code, _, err = run(["optimize", broken, "--out", out], capsys)
+    code, _, err = run(["optimize", "--mode", "paper", broken, "--out", out], capsys)
     assert_clean_failure(code, err, out, "broken.toml", "TOML")
 
 
@@ -249,7 +249,7 @@ def test_millard_problem_runs(tmp_path, capsys):
         pytest.skip("shared Millard data absent")
     problem = Path(__file__).resolve().parents[1] / "problems" / "millard_stoop.toml"
     out = tmp_path / "millard"
-    code, stdout, err = run(["optimize", problem, "--out", out], capsys)
+    code, stdout, err = run(["optimize", "--mode", "paper", problem, "--out", out], capsys)
     assert code == 0, err
     d = json.loads((out / "design.json").read_text())
     frame = d["plane"]["frames"]["study"]
@@ -263,7 +263,7 @@ def test_bandai_bows_run(tmp_path, capsys):
         pytest.skip("shared Bandai data absent")
     files = sorted(BANDAI.glob("dataset-1_bow_*_001.bvh"))[:4]
     out = tmp_path / "bandai"
-    code, _, err = run(["optimize", *files, "--markers", "Hips,Spine,Chest,Neck,Head", "--base", "follow",
+    code, _, err = run(["optimize", "--mode", "paper", *files, "--markers", "Hips,Spine,Chest,Neck,Head", "--base", "follow",
                         "--max-joints", "3", "--min-link", "50", "--joint-range=-30,60", "--out", out], capsys)
     assert code == 0, err
     d = json.loads((out / "design.json").read_text())

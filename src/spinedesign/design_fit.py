@@ -261,17 +261,20 @@ def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, option
     g_parts, lbg, ubg = [], [], []
     bands = Bands.of(structure, rest, options.max_depth_m)
     gmat, h, _ = bands.linear(p_theta)
+    # IPOPT meets inequalities only to its tolerance: state them a hair
+    # inside, so that its solution passes the exact checks of every output.
+    inside = 1e-7
     g_parts.append(ca.mtimes(ca.DM(gmat), theta))
-    lbg += list(h)
+    lbg += list(h + inside)
     ubg += [np.inf] * len(h)
     for a in range(n - 1):
         g_parts.append(ca.sumsqr(c[a + 1, :] - c[a, :]))
-        lbg.append(options.min_link_m ** 2)
+        lbg.append((options.min_link_m + inside) ** 2)
         ubg.append(np.inf)
     if options.max_speed_rad_s is not None and len(same_trial):
         if rate_hz is None:
             raise ValueError("max_speed_rad_s needs rate_hz")
-        step = options.max_speed_rad_s / rate_hz
+        step = options.max_speed_rad_s / rate_hz * (1 - 1e-6)
         g_parts.append(ca.vec(qs[:, same_trial + 1] - qs[:, same_trial]))
         lbg += [-step] * (n * len(same_trial))
         ubg += [step] * (n * len(same_trial))
@@ -313,7 +316,7 @@ def solve_ipopt(structure: Structure, data: FitData, rest: np.ndarray, options: 
     n, m, t_frames = structure.n_joints, structure.n_markers, data.n_frames
     nlp, bounds, _ = casadi_problem(structure, data, rest, options, rate_hz)
     opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.tol": 1e-9, "ipopt.max_iter": 1000,
-            "ipopt.sb": "yes", **(ipopt or {})}
+            "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0, "ipopt.mu_strategy": "adaptive", **(ipopt or {})}
     solver = ca.nlpsol("design", "ipopt", nlp, opts)
     x0 = _pack(start.centres, start.shape, np.clip(q0, options.joint_lo_rad, options.joint_hi_rad))
     if options.objective == "worst_trial":
