@@ -115,6 +115,26 @@ def test_schur_solver_agrees_with_ipopt_on_the_casadi_statement(deep):
     np.testing.assert_allclose(a.chain.centres, b.chain.centres, atol=1e-5)
 
 
+@pytest.mark.parametrize("smooth", [0.0, 1.0])
+def test_assembled_lagrangian_hessian_equals_casadi_hessian(smooth):
+    import casadi as ca
+
+    from spinedesign.design_fit import casadi_problem
+
+    pl = planted_chain(9, (0, 3, 6), depth_m=0.04, along=0.5, duration_s=0.2, seed=1)
+    data = FitData(pl.xy, pl.trial_of_frame, pl.motions)
+    nlp, bounds, _ = casadi_problem(Structure(9, (1, 4, 7)), data, pl.chain.shape, DesignOptions(smooth_weight=smooth))
+    assembled = nlp.pop("hess_lag")
+    lam_f, lam_g = ca.MX.sym("lf"), ca.MX.sym("lg", nlp["g"].numel())
+    lag = lam_f * nlp["f"] + ca.dot(lam_g, nlp["g"])
+    auto = ca.Function("h", [nlp["x"], nlp["p"], lam_f, lam_g], [ca.triu(ca.hessian(lag, nlp["x"])[0])])
+    rng = np.random.default_rng(0)
+    x, lg = rng.normal(size=nlp["x"].numel()) * 0.05, rng.normal(size=nlp["g"].numel())
+    a = np.asarray(ca.densify(auto(x, bounds["p"], 0.7, lg)))
+    b = np.asarray(ca.densify(assembled(x, bounds["p"], 0.7, lg)))
+    np.testing.assert_allclose(b, a, atol=1e-9 * np.abs(a).max())
+
+
 def test_min_link_is_met_when_active(deep):
     pl, data = deep
     opts = DesignOptions(min_link_m=0.17)  # the planted joints are 165 mm apart
@@ -125,7 +145,7 @@ def test_min_link_is_met_when_active(deep):
     assert any("min link" in a for a in fit.active_constraints)
 
 
-def test_max_speed_and_worst_trial_use_ipopt_and_hold(deep):
+def test_max_speed_and_smoothness_use_ipopt_and_hold(deep):
     pl, data = deep
     sub = data.subset(np.arange(0, data.n_frames, 3))
     s = Structure(9, (1, 4, 7))
@@ -134,6 +154,10 @@ def test_max_speed_and_worst_trial_use_ipopt_and_hold(deep):
     same = sub.trial_of_frame[1:] == sub.trial_of_frame[:-1]
     assert fit.solver == "ipopt"
     assert (np.abs(np.diff(fit.q, axis=0))[same] * 40.0).max() <= limit * (1 + 1e-6)
+    plain = fit_design(s, sub, pl.chain.shape, DesignOptions())
+    smooth = fit_design(s, sub, pl.chain.shape, DesignOptions(smooth_weight=1.0))
+    rough = lambda f: float(np.sum(np.diff(f.q, axis=0)[same] ** 2))  # noqa: E731
+    assert smooth.status == "converged" and rough(smooth) < rough(plain)
 
 
 def test_feasible_placement_and_bands():

@@ -60,7 +60,6 @@ def optimize(
     max_depth: Optional[float] = typer.Option(None, "--max-depth", help="Joint centres at most this far in front "
                                                                        "of the marker line, mm [80]."),
     max_speed: Optional[float] = typer.Option(None, "--max-speed", help="Maximum joint speed, deg/s [none]."),
-    objective: Optional[str] = typer.Option(None, "--objective", help="sum (every sample) or worst-trial [sum]."),
     smooth: Optional[float] = typer.Option(None, "--smooth", help="Weight of the temporal-smoothness term [0]."),
     verify: Optional[bool] = typer.Option(None, "--verify/--no-verify", help="Multi-start check of each joint "
                                                                          "count's best structure; reports the gap."),
@@ -92,7 +91,7 @@ def optimize(
                               joint_range_deg=_joint_range(joint_range), reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
                               tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
-                              objective=objective, smooth=smooth, joints=joints, verify=verify,
+                              smooth=smooth, joints=joints, verify=verify,
                               per_subject=per_subject)
     spec = api.build_problem(list(inputs or []), overrides)
     bar = _LazyBar()

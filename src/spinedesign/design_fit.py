@@ -40,9 +40,9 @@ kinematics. Two solvers take it:
   with an active set. Every derivative is the chain's analytic Jacobian,
   checked against CasADi and finite differences in the tests.
 * ``ipopt``: the CasADi NLP over one SX function per frame, mapped over the
-  frames, with its exact Hessian. It is needed for the options that couple
-  frames (smoothness, maximum speed) and for the worst-trial objective, and it
-  is the baseline of the benchmarks.
+  frames, with the exact Hessian of its Lagrangian assembled from per-frame
+  blocks. It is needed for the options that couple frames (smoothness,
+  maximum speed), and it is the baseline of the benchmarks.
 """
 
 from __future__ import annotations
@@ -82,8 +82,6 @@ class DesignOptions:
         Weight ``lambda`` of the temporal-smoothness term (0 for none).
     shape_weight : float
         Weight of the shape prior per frame: ``rho = shape_weight * n_frames``.
-    objective : "sum" or "worst_trial"
-        Sum of squares over every sample, or the worst trial's mean square.
     solver : "auto", "schur-gn" or "ipopt"
         ``auto`` takes ``schur-gn`` unless an option couples frames.
     max_iter : int
@@ -100,7 +98,6 @@ class DesignOptions:
     max_speed_rad_s: float | None = None
     smooth_weight: float = 0.0
     shape_weight: float = 0.01
-    objective: Literal["sum", "worst_trial"] = "sum"
     solver: Literal["auto", "schur-gn", "ipopt"] = "auto"
     max_iter: int = 200
     rel_tol: float = 1e-10
@@ -109,7 +106,7 @@ class DesignOptions:
     def backend(self) -> str:
         if self.solver != "auto":
             return self.solver
-        coupled = self.smooth_weight > 0 or self.max_speed_rad_s is not None or self.objective != "sum"
+        coupled = self.smooth_weight > 0 or self.max_speed_rad_s is not None
         return "ipopt" if coupled else "schur-gn"
 
 
@@ -230,8 +227,8 @@ def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, option
     """The design NLP in CasADi: ``(nlp, bounds, unpack)``.
 
     The per-frame squared error is the square of :func:`frame_residual`,
-    mapped over the frames. Decision vector: ``[vec(c), vec(r), vec(Q)]`` (+ ``t`` for the
-    worst-trial objective), lengths in metres. The objective is scaled to mm^2
+    mapped over the frames. Decision vector: ``[theta, vec(Q)]``, lengths in
+    metres. ``nlp["hess_lag"]`` is the Hessian of the Lagrangian. The objective is scaled to mm^2
     per sample because IPOPT's tolerances are absolute.
     """
     import casadi as ca
@@ -242,10 +239,13 @@ def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, option
     y1, w1 = ca.SX.sym("y", 2 * m), ca.SX.sym("w", m)
     frame_sse = ca.Function("frame_sse", [q1, th1, y1, w1], [ca.sumsqr(frame_residual(structure)(q1, th1, y1, w1))])
 
-    theta = ca.MX.sym("theta", p_theta)
-    qs = ca.MX.sym("Q", n, t_frames)
-    y_cols = ca.DM(data.xy0.reshape(t_frames, 2 * m).T)
-    per_frame = frame_sse.map(t_frames, "thread", 2)(qs, theta, y_cols, ca.DM(data.weights.T))  # (1, T)
+    x = ca.MX.sym("x", p_theta + n * t_frames)  # one symbol: building the NLP is much faster
+    theta = x[:p_theta]
+    qs = ca.reshape(x[p_theta:p_theta + n * t_frames], n, t_frames)
+    # The data enter as parameters, not constants: building the NLP (and its
+    # Hessian's sparsity) is then independent of their values and much faster.
+    y_par, w_par = ca.MX.sym("Y", 2 * m, t_frames), ca.MX.sym("W", m, t_frames)
+    per_frame = frame_sse.map(t_frames, "thread", 2)(qs, theta, y_par, w_par)  # (1, T)
     r = ca.reshape(theta[2 * n:], 2, m).T
     c = ca.reshape(theta[:2 * n], 2, n).T
     scale = 1e6 / max(int(data.observed.sum()), 1)
@@ -257,7 +257,6 @@ def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, option
     if options.smooth_weight > 0 and len(same_trial):
         dq = qs[:, same_trial + 1] - qs[:, same_trial]
         smooth = options.smooth_weight * length ** 2 * ca.sumsqr(dq)
-    x = ca.veccat(theta, qs)
     g_parts, lbg, ubg = [], [], []
     bands = Bands.of(structure, rest, options.max_depth_m)
     gmat, h, _ = bands.linear(p_theta)
@@ -278,27 +277,84 @@ def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, option
         g_parts.append(ca.vec(qs[:, same_trial + 1] - qs[:, same_trial]))
         lbg += [-step] * (n * len(same_trial))
         ubg += [step] * (n * len(same_trial))
-    if options.objective == "worst_trial":
-        tvar = ca.MX.sym("t")
-        x = ca.veccat(x, tvar)
-        owner = np.zeros((len(data.trial_names), t_frames))
-        owner[data.trial_of_frame, np.arange(t_frames)] = 1.0
-        samples = data.observed.sum(1) @ owner.T
-        keep = samples > 0
-        trial_mse = ca.mtimes(ca.DM(owner[keep] / samples[keep, None] * 1e6), per_frame.T)
-        g_parts.append(tvar - trial_mse)
-        lbg += [0.0] * int(keep.sum())
-        ubg += [np.inf] * int(keep.sum())
-        f = tvar + scale * (prior + smooth)
-    else:
-        f = scale * (ca.sum2(per_frame) + prior + smooth)
-    nlp = {"x": x, "f": f, "g": ca.vertcat(*g_parts)}
+    f = scale * (ca.sum2(per_frame) + prior + smooth)
+    nlp = {"x": x, "f": f, "g": ca.vertcat(*g_parts), "p": ca.veccat(y_par, w_par)}
+    # The Hessian of the Lagrangian, assembled from the per-frame Hessians of
+    # the same statement: CasADi's symbolic Hessian of the whole mapped graph
+    # costs O(T^2) to build (24 s at 2,000 frames), this O(T).
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", int(sum(gp.numel() for gp in g_parts)))
+    alpha = ca.repmat(lam_f * scale, 1, t_frames)
+    link_rows = lam_g[len(h):len(h) + max(n - 1, 0)] if n > 1 else None
+    nlp_hess = _lagrangian_hessian(frame_sse, n, p_theta, t_frames, x.numel(), qs, theta, y_par, w_par, alpha,
+                                   lam_f * scale, rho, link_rows, options.smooth_weight * length ** 2, same_trial)
+    nlp["hess_lag"] = ca.Function("nlp_hess_l", [x, nlp["p"], lam_f, lam_g], [nlp_hess],
+                                  ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
     lo, hi = options.joint_lo_rad, options.joint_hi_rad
     lbx = np.r_[np.full(p_theta, -np.inf), np.full(n * t_frames, lo)]
     ubx = np.r_[np.full(p_theta, np.inf), np.full(n * t_frames, hi)]
-    if options.objective == "worst_trial":
-        lbx, ubx = np.r_[lbx, 0.0], np.r_[ubx, np.inf]
-    return nlp, {"lbx": lbx, "ubx": ubx, "lbg": np.array(lbg), "ubg": np.array(ubg)}, frame_sse
+    par = np.r_[data.xy0.reshape(t_frames, 2 * m).ravel(), data.weights.ravel()]  # column-major (2M, T), (M, T)
+    return nlp, {"lbx": lbx, "ubx": ubx, "lbg": np.array(lbg), "ubg": np.array(ubg), "p": par}, frame_sse
+
+
+def _lagrangian_hessian(frame_sse, n: int, p_theta: int, t_frames: int, n_x: int, qs, theta, y_par, w_par, alpha,
+                        sigma, rho: float, link_lam, smooth: float, same_trial: np.ndarray):
+    """Upper triangle of the Lagrangian's Hessian in ``x = [theta, vec(Q)]``:
+    per-frame Hessians of ``frame_sse`` weighted by ``alpha`` (1, T), the
+    shape prior, the min-link circles and the smoothness term."""
+    import casadi as ca
+
+    q1, th1 = ca.SX.sym("q", n), ca.SX.sym("theta", p_theta)
+    y1, w1 = ca.SX.sym("y", y_par.size1()), ca.SX.sym("w", w_par.size1())
+    hess, _ = ca.hessian(frame_sse(q1, th1, y1, w1), ca.vertcat(q1, th1))
+    hess = ca.densify(hess)
+    hf = ca.Function("frame_hess", [q1, th1, y1, w1],
+                     [ca.vertcat(ca.vec(hess[:n, :n]), ca.vec(hess[:n, n:]), ca.vec(hess[n:, n:]))])
+    blocks = hf.map(t_frames, "thread", 2)(qs, theta, y_par, w_par) * ca.repmat(alpha, hf.size1_out(0), 1)
+    nn, nt = n * n, n * p_theta
+    h_qq, h_qt = blocks[:nn, :], blocks[nn:nn + nt, :]
+    h_tt = ca.reshape(ca.sum2(blocks[nn + nt:, :]), p_theta, p_theta)
+    m2 = p_theta - 2 * n
+    h_tt = h_tt + sigma * 2 * rho * ca.DM(np.diag(np.r_[np.zeros(2 * n), np.ones(m2)]))
+    if link_lam is not None:
+        for a in range(n - 1):
+            pat = np.zeros((p_theta, p_theta))
+            blk = np.kron(np.array([[1.0, -1.0], [-1.0, 1.0]]), np.eye(2)) * 2.0
+            pat[2 * a:2 * a + 4, 2 * a:2 * a + 4] = blk
+            h_tt = h_tt + link_lam[a] * ca.DM(pat)
+    diag_extra = np.zeros((n, t_frames))
+    off_rows, off_cols, off_vals = [], [], []
+    if smooth > 0 and len(same_trial):
+        for a in range(n):
+            np.add.at(diag_extra[a], same_trial, 2 * smooth)
+            np.add.at(diag_extra[a], same_trial + 1, 2 * smooth)
+            off_rows.append(p_theta + n * same_trial + a)
+            off_cols.append(p_theta + n * (same_trial + 1) + a)
+            off_vals.append(np.full(len(same_trial), -2 * smooth))
+    rows, cols, vals = [], [], []
+    iu, ju = np.triu_indices(p_theta)
+    rows.append(iu), cols.append(ju), vals.append(ca.vec(h_tt)[list(ju * p_theta + iu)])
+    t_idx = np.arange(t_frames)
+    for a in range(n):  # theta-q cross terms: rows theta j, column q_(t, a)
+        for j in range(p_theta):
+            rows.append(np.full(t_frames, j))
+            cols.append(p_theta + n * t_idx + a)
+            vals.append(h_qt[j * n + a, :].T)
+    for a in range(n):
+        for b in range(a, n):
+            rows.append(p_theta + n * t_idx + a)
+            cols.append(p_theta + n * t_idx + b)
+            v = h_qq[b * n + a, :].T
+            if a == b and smooth > 0:
+                v = v + sigma * ca.DM(diag_extra[a])
+            vals.append(v)
+    for r_, c_, v_ in zip(off_rows, off_cols, off_vals):
+        rows.append(r_), cols.append(c_), vals.append(sigma * ca.DM(v_))
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    values = ca.vertcat(*vals)
+    order = np.lexsort((rows, cols))
+    sp = ca.Sparsity.triplet(n_x, n_x, list(rows[order]), list(cols[order]))
+    hess_full = ca.MX(sp, values[list(order)])
+    return hess_full
 
 
 def _pack(centres: np.ndarray, shape: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -315,12 +371,12 @@ def solve_ipopt(structure: Structure, data: FitData, rest: np.ndarray, options: 
     t0 = time.perf_counter()
     n, m, t_frames = structure.n_joints, structure.n_markers, data.n_frames
     nlp, bounds, _ = casadi_problem(structure, data, rest, options, rate_hz)
-    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.tol": 1e-9, "ipopt.max_iter": 1000,
-            "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0, "ipopt.mu_strategy": "adaptive", **(ipopt or {})}
+    hess_lag = nlp.pop("hess_lag")
+    opts = {"hess_lag": hess_lag, "ipopt.print_level": 0, "print_time": 0, "ipopt.tol": 1e-9, "ipopt.max_iter": 1000,
+            "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0, "ipopt.mu_strategy": "adaptive",
+            **(ipopt or {})}
     solver = ca.nlpsol("design", "ipopt", nlp, opts)
     x0 = _pack(start.centres, start.shape, np.clip(q0, options.joint_lo_rad, options.joint_hi_rad))
-    if options.objective == "worst_trial":
-        x0 = np.r_[x0, 1e6 * _trial_worst(start, q0, data)]
     sol = solver(x0=x0, **bounds)
     stats = solver.stats()
     x = np.asarray(sol["x"]).ravel()
@@ -331,14 +387,6 @@ def solve_ipopt(structure: Structure, data: FitData, rest: np.ndarray, options: 
     chain = Chain(structure, centres, shape)
     return _result(chain, data, rest, options, q, float(sol["f"]), int(stats["iter_count"]), status, "ipopt",
                    None, time.perf_counter() - t0)
-
-
-def _trial_worst(chain: Chain, q: np.ndarray, data: FitData) -> float:
-    res = (forward(chain, q) - data.xy0) ** 2
-    per = (res.sum(-1) * data.weights).sum(1)
-    sse = np.bincount(data.trial_of_frame, per, minlength=len(data.trial_names))
-    cnt = np.bincount(data.trial_of_frame, data.observed.sum(1), minlength=len(data.trial_names))
-    return float((sse[cnt > 0] / cnt[cnt > 0]).max())
 
 
 # --------------------------------------------------------------------------- #
