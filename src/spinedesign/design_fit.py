@@ -464,7 +464,7 @@ class _Model:
 
     ``theta = [c_1x, c_1y, ..., c_nx, c_ny, r_0x, r_0y, ..., r_(M-1)y]``.
     Derivatives come from :func:`frame_kernel`; the cost from the chain's
-    forward kinematics.
+    forward kinematics (scored by the per-frame fit).
     """
 
     def __init__(self, structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions):
@@ -491,14 +491,9 @@ class _Model:
         c, r = self.split(theta)
         return Chain(self.s, c.copy(), r.copy())
 
-    def cost(self, q: np.ndarray, theta: np.ndarray) -> float:
-        ch = self.chain(theta)
-        total = 0.0
-        for lo in range(0, len(q), 4 * _CHUNK):
-            sl = slice(lo, lo + 4 * _CHUNK)
-            d = forward(ch, q[sl]) - self.y[sl]
-            total += float(((d * d).sum(-1) * self.w[sl]).sum())
-        return total + self.rho * float(((ch.shape - self.rest) ** 2).sum())
+    def prior(self, theta: np.ndarray) -> float:
+        """The shape prior's share of the objective, m^2."""
+        return self.rho * float(((self.split(theta)[1] - self.rest) ** 2).sum())
 
     def normal_equations(self, q: np.ndarray, theta: np.ndarray):
         """The Newton system of the reduced cost at angles ``q`` that are
@@ -654,12 +649,14 @@ def solve_schur(structure: Structure, data: FitData, rest: np.ndarray, options: 
     hi = np.full(structure.n_joints, options.joint_hi_rad)
     inner = SolverOptions()
 
-    def angles(theta: np.ndarray, guess: np.ndarray) -> np.ndarray:
-        return fit_chains([model.chain(theta)], data, lo, hi, inner, start_q=guess)[0].q
+    def angles(theta: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
+        """The optimal angles for ``theta`` and the objective there (the
+        per-frame fit scores itself with the chain's forward kinematics)."""
+        fit = fit_chains([model.chain(theta)], data, lo, hi, inner, start_q=guess)[0]
+        return fit.q, fit.sse_m2 + model.prior(theta)
 
     theta = np.r_[start.centres.ravel(), start.shape.ravel()]
-    q = angles(theta, np.asarray(q0, dtype=float))
-    cost = model.cost(q, theta)
+    q, cost = angles(theta, np.asarray(q0, dtype=float))
     mu, status, it = 0.0, "max_iter", 0
     s_mat = s_vec = k = free = None
     for it in range(1, options.max_iter + 1):
@@ -676,8 +673,7 @@ def solve_schur(structure: Structure, data: FitData, rest: np.ndarray, options: 
         d_theta = qp.step(damped, s_vec, theta)
         guess = np.clip(q - (k[..., -1] + k[..., :-1] @ d_theta) * free, options.joint_lo_rad, options.joint_hi_rad)
         th_new = theta + d_theta
-        q_new = angles(th_new, guess)
-        new = model.cost(q_new, th_new)
+        q_new, new = angles(th_new, guess)
         if new <= cost:
             gain = cost - new
             q, theta, cost = q_new, th_new, new
