@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from spinedesign.chain import Structure
-from spinedesign.design_fit import DesignOptions, fit_design, start_chain
+from spinedesign.design_fit import DesignOptions, fit_design
 from spinedesign.design_search import DesignSearchOptions, search_designs
 from spinedesign.fit import FitData
 from spinedesign.synthetic.planted import planted_chain

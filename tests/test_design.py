@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from spinedesign.chain import Structure, casadi_membership_forward, casadi_structure_forward, forward, membership
+from spinedesign.chain import Structure
 from spinedesign.design_fit import (Bands, DesignOptions, _Model, dense_qp, design_violations_of_centres,
                                     feasible_centres, fit_design, frame_residual, start_chain)
 from spinedesign.design_search import DesignSearchOptions, GroupBounds, search_designs
@@ -24,15 +24,6 @@ def deep():
 
 def _truth_rms(pl) -> float:
     return float(np.sqrt(((pl.xy - pl.clean) ** 2).sum(-1).mean()))
-
-
-def test_membership_forward_matches_structure_forward():
-    s = Structure(9, (2, 5, 7))
-    rng = np.random.default_rng(0)
-    q, c, r = rng.normal(size=3) * 0.2, rng.normal(size=(3, 2)), rng.normal(size=(9, 2))
-    a = np.asarray(casadi_structure_forward(s)(q, c, r))
-    b = np.asarray(casadi_membership_forward(9, 3)(q, c, r, membership(s)))
-    np.testing.assert_allclose(a, b, atol=1e-14)
 
 
 def test_kernel_derivatives_match_finite_differences(deep):
@@ -57,8 +48,8 @@ def test_kernel_derivatives_match_finite_differences(deep):
     h = 1e-5
     grad = np.array([(half(x0 + h * e) - half(x0 - h * e)) / (2 * h) for e in np.eye(len(x0))])
     n, p = 3, model.p
-    np.testing.assert_allclose(out[t, n * n + n * (p + 1) - n:n * n + n * (p + 1)] if False else
-                               out[t, n * n:n * n + n * (p + 1)].reshape(p + 1, n)[-1], grad[:3], atol=1e-8)
+    g_q = out[t, n * n:n * n + n * (p + 1)].reshape(p + 1, n)[-1]  # last column of [H_qt g_q]
+    np.testing.assert_allclose(g_q, grad[:3], atol=1e-8)
     g_theta = out[t, -p - 1:-1]
     np.testing.assert_allclose(g_theta, grad[3:], atol=1e-8)
     h_qq = out[t, :n * n].reshape(n, n)

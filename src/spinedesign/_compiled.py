@@ -49,14 +49,18 @@ def compiled(function):
         key = hashlib.sha1(text + compiler.encode()).hexdigest()[:16]
         target = cache_dir() / f"{name}_{key}.so"
         if not target.exists():
-            target.parent.mkdir(parents=True, exist_ok=True)
             partial = target.with_suffix(f".{os.getpid()}.tmp")
             cmd = [compiler, "-O2", "-shared", "-fPIC", str(source), "-o", str(partial)]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode != 0:
-                log.warning("C compiler failed (%s); using CasADi's virtual machine", proc.stderr.strip()[:200])
+            try:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                proc = subprocess.run(cmd, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    log.info("C compiler failed (%s); using CasADi's virtual machine", proc.stderr.strip()[:200])
+                    return function
+                os.replace(partial, target)  # atomic: concurrent runs never load half a file
+            except OSError as exc:
+                log.info("cannot compile into %s (%s); using CasADi's virtual machine", target.parent, exc)
                 return function
-            os.replace(partial, target)  # atomic: concurrent runs never load half a file
     return ca.external(function.name(), str(target))
 
 

@@ -184,6 +184,11 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     result = search_structures(study.groups(), study.marker_names, options, progress)
     design = make_design(result.chosen, study.marker_names, result.reference,
                          (options.joint_lo_rad, options.joint_hi_rad), options.min_link_m)
+    return _checked_outputs(study, result, design, out, force)
+
+
+def _checked_outputs(study: Study, result, design: Design, out: Path, force: bool) -> OptimizeOutcome:
+    """Check the design against its constraints, then write every output."""
     check_design(design)
     try:
         written = write_outputs(out, study, result, design, force)
@@ -203,12 +208,7 @@ def _optimize_design(study: Study, out: Path, force: bool, progress) -> Optimize
     if study.spec.search.per_subject and len(study.subjects) > 1:
         result = with_subject_designs(result, study, options, rate)
     design = make_free_design(result.chosen, study.marker_names, rest, options.design, rate, data.trial_of_frame)
-    check_design(design)
-    try:
-        written = write_outputs(out, study, result, design, force)
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
-    return OptimizeOutcome(study, result, design, out, tuple(written))
+    return _checked_outputs(study, result, design, out, force)
 
 
 def with_subject_designs(result: DesignSearchResult, study: Study, options: DesignSearchOptions,

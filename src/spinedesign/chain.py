@@ -266,32 +266,3 @@ def casadi_structure_forward(structure: Structure):
                                   [(r[i, 0], r[i, 1]) for i in range(m)], ca)
     p = ca.vertcat(*[ca.horzcat(x, y) for x, y in markers])
     return ca.Function("structure_forward", [q, c, r], [p], ["q", "c", "r"], ["p"])
-
-
-def casadi_membership_forward(n_markers: int, n_joints: int):
-    """CasADi function ``p = f(q, c, r, L)`` for one frame of any structure
-    with ``n_joints`` joints: ``L`` (M, n+1) is the 0/1 matrix of which link
-    carries each marker (column 0 the base). One compiled function then
-    serves every structure of a joint count; the kinematics are those of
-    :func:`forward`."""
-    import casadi as ca
-
-    n, m = n_joints, n_markers
-    q, c, r, member = ca.SX.sym("q", n), ca.SX.sym("c", n, 2), ca.SX.sym("r", m, 2), ca.SX.sym("L", m, n + 1)
-    centres = [(c[a, 0], c[a, 1]) for a in range(n)]
-    moved, rotations = _link_poses([q[a] for a in range(n)], centres, ca)
-    rows = []
-    for i in range(m):
-        x = y = 0
-        for a in range(n + 1):
-            px, py = _on_link((r[i, 0], r[i, 1]), a, centres, moved, rotations)
-            x, y = x + member[i, a] * px, y + member[i, a] * py
-        rows.append(ca.horzcat(x, y))
-    return ca.Function("membership_forward", [q, c, r, member], [ca.vertcat(*rows)], ["q", "c", "r", "L"], ["p"])
-
-
-def membership(structure: Structure) -> np.ndarray:
-    """The (M, n+1) 0/1 matrix of which link carries each marker."""
-    out = np.zeros((structure.n_markers, structure.n_joints + 1))
-    out[np.arange(structure.n_markers), structure.link_of_marker] = 1.0
-    return out

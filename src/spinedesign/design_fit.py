@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Literal
 
@@ -471,8 +471,6 @@ class _Model:
         self.s = structure
         self.n, self.m = structure.n_joints, structure.n_markers
         self.p = 2 * self.n + 2 * self.m
-        self.y = data.xy0
-        self.w = data.weights
         self.rest = rest
         self.rho = options.shape_weight * data.n_frames
         self.lo, self.hi = options.joint_lo_rad, options.joint_hi_rad

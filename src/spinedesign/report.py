@@ -29,7 +29,7 @@ from .design import Design  # noqa: E402
 from .errors import OutputError  # noqa: E402
 from .problem import Study  # noqa: E402
 from .design_search import DesignSearchResult  # noqa: E402
-from .search import SearchResult  # noqa: E402
+
 
 OUTPUT_FILES = ("structures.csv", "design.json", "links.csv", "error_vs_joints.png", "postures.png")
 
@@ -197,25 +197,12 @@ def design_dict(study: Study, result, design: Design) -> dict:
     problem as run and the versions."""
     if isinstance(result, DesignSearchResult):
         return _design_mode_dict(study, result, design)
-    deg = np.rad2deg
     best = {str(n): {"joints": s.label, "rms_mm": round(s.fit.rms_m * 1000, 4),
                      "mse_m2": s.fit.mse_m2, "max_mm": round(s.fit.max_m * 1000, 3)}
             for n, s in sorted(result.best.items())}
     return {
-        "study": study.name,
         "mode": "paper",
-        "joints": [j.name for j in design.joints],
-        "n_joints": len(design.joints),
-        "rms_mm": round(design.rms_m * 1000, 4),
-        "mse_m2": design.mse_m2,
-        "max_mm": round(design.max_m * 1000, 3),
-        "centres_mm": [np.round(j.centre_m * 1000, 2).tolist() for j in design.joints],
-        "link_lengths_mm": [round(link.length_m * 1000, 2) for link in design.links if link.name == "link"],
-        "links": links_table(design).to_dict(orient="records"),
-        "range_needed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
-                             (j.range_needed_rad for j in design.joints)],
-        "range_allowed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
-                              (j.range_allowed_rad for j in design.joints)],
+        **_common(study, design),
         "best": best,
         "choice": {"rule": "fewest joints whose best RMS is within tolerance of the best RMS at max_joints",
                    "tolerance_pct": result.options.tolerance * 100,
