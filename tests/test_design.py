@@ -255,3 +255,19 @@ def test_cli_design_mode_outputs_and_joints(tmp_path, capsys):
     _, err = capsys.readouterr()
     assert code == 2 and "NOPE" in err and "Traceback" not in err
     assert not bad.exists()
+
+
+def test_cli_verify_and_per_subject(tmp_path, capsys):
+    from spinedesign.cli import main
+
+    out = tmp_path / "v"
+    code = main(["optimize", "--joints", "SACR+T12", "--verify", "--per-subject", "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 0, err
+    d = json.loads((out / "design.json").read_text())
+    assert d["verification"]["starts"] == 6 and d["verification"]["gap_pct"] <= 1e-4
+    assert set(d["per_subject"]) == {"S1", "S2"}
+    assert all(len(v["centres_mm"]) == 2 for v in d["per_subject"].values())
+    code = main(["optimize", "--joints", "SACR+T12", "--mode", "paper", "--out", str(tmp_path / "p")])
+    _, err = capsys.readouterr()
+    assert code == 2 and "--mode design" in err
