@@ -224,12 +224,13 @@ class DesignFit(ErrorSummary):
 # --------------------------------------------------------------------------- #
 def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions,
                    rate_hz: float | None = None):
-    """The design NLP in CasADi: ``(nlp, bounds, unpack)``.
+    """The design NLP in CasADi: ``(nlp, bounds, frame_sse)``.
 
     The per-frame squared error is the square of :func:`frame_residual`,
     mapped over the frames. Decision vector: ``[theta, vec(Q)]``, lengths in
-    metres. ``nlp["hess_lag"]`` is the Hessian of the Lagrangian. The objective is scaled to mm^2
-    per sample because IPOPT's tolerances are absolute.
+    metres; the data are the parameter ``p``. ``nlp["hess_lag"]`` is the
+    Hessian of the Lagrangian. The objective is scaled to mm^2 per sample
+    because IPOPT's tolerances are absolute.
     """
     import casadi as ca
 
