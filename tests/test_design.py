@@ -126,6 +126,17 @@ def test_assembled_lagrangian_hessian_equals_casadi_hessian(smooth):
     np.testing.assert_allclose(b, a, atol=1e-9 * np.abs(a).max())
 
 
+def test_worst_trial_objective_lowers_the_worst_trial(deep):
+    pl, data = deep
+    s = Structure(9, (1, 5))  # a wrong structure: the trials' errors differ
+    plain = fit_design(s, data, pl.chain.shape, DesignOptions())
+    robust = fit_design(s, data, pl.chain.shape, DesignOptions(objective="worst_trial"))
+    assert robust.converged
+    assert robust.trial_rms_m.max() < 0.95 * plain.trial_rms_m.max()
+    assert robust.rms_m >= plain.rms_m * (1 - 1e-9)  # the sum is what the plain fit minimises
+    assert not design_violations_of_centres(s, pl.chain.shape, DesignOptions(), robust.chain.centres)
+
+
 def test_min_link_is_met_when_active(deep):
     pl, data = deep
     opts = DesignOptions(min_link_m=0.17)  # the planted joints are 165 mm apart

@@ -50,6 +50,7 @@ class Overrides:
     max_depth_mm: float | None = None
     max_speed_deg_s: float | None = None
     smooth: float | None = None
+    objective: str | None = None
     joints: str | None = None
     verify: bool | None = None
     per_subject: bool | None = None
@@ -116,6 +117,10 @@ def _apply(raw: dict, o: Overrides) -> dict:
         if o.mode not in ("design", "paper"):
             raise ProblemError(f"--mode {o.mode!r}: expected design or paper")
         raw["search"]["mode"] = o.mode
+    if o.objective is not None:
+        if o.objective not in ("sum", "worst-trial"):
+            raise ProblemError(f"--objective {o.objective!r}: expected sum or worst-trial")
+        raw["search"]["objective"] = o.objective.replace("-", "_")
     for key, value, section in (("max_depth_mm", o.max_depth_mm, "constraints"),
                                 ("max_speed_deg_s", o.max_speed_deg_s, "constraints"),
                                 ("smooth", o.smooth, "search"), ("joints", o.joints, "search"),
@@ -146,7 +151,9 @@ def design_options(study: Study) -> DesignSearchOptions:
     c, s = study.constraints, study.spec.search
     fit = DesignOptions(min_link_m=c.min_link_m, joint_lo_rad=c.joint_lo_rad, joint_hi_rad=c.joint_hi_rad,
                         max_depth_m=c.max_depth_m, max_speed_rad_s=c.max_speed_rad_s, smooth_weight=s.smooth,
-                        shape_weight=s.shape_weight)
+                        shape_weight=s.shape_weight, objective=s.objective)
+    if s.objective == "worst_trial" and fit.backend == "ipopt":
+        raise ProblemError("--objective worst-trial cannot be combined with --smooth or --max-speed")
     return DesignSearchOptions(max_joints=c.max_joints, design=fit, tolerance=s.tolerance_pct / 100.0,
                                verify=s.verify)
 

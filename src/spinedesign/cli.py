@@ -61,6 +61,8 @@ def optimize(
                                                                        "of the marker line, mm [80]."),
     max_speed: Optional[float] = typer.Option(None, "--max-speed", help="Maximum joint speed, deg/s [none]."),
     smooth: Optional[float] = typer.Option(None, "--smooth", help="Weight of the temporal-smoothness term [0]."),
+    objective: Optional[str] = typer.Option(None, "--objective", help="sum (every sample) or worst-trial "
+                                                                      "(the worst trial's mean square) [sum]."),
     verify: Optional[bool] = typer.Option(None, "--verify/--no-verify", help="Multi-start check of each joint "
                                                                          "count's best structure; reports the gap."),
     per_subject: Optional[bool] = typer.Option(None, "--per-subject/--no-per-subject",
@@ -91,7 +93,7 @@ def optimize(
                               joint_range_deg=_joint_range(joint_range), reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
                               tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
-                              smooth=smooth, joints=joints, verify=verify,
+                              smooth=smooth, objective=objective, joints=joints, verify=verify,
                               per_subject=per_subject)
     spec = api.build_problem(list(inputs or []), overrides)
     bar = _LazyBar()

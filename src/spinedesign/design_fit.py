@@ -82,6 +82,9 @@ class DesignOptions:
         Weight ``lambda`` of the temporal-smoothness term (0 for none).
     shape_weight : float
         Weight of the shape prior per frame: ``rho = shape_weight * n_frames``.
+    objective : "sum" or "worst_trial"
+        Sum of squares over every sample, or the worst trial's mean square
+        (:func:`solve_worst_trial`; not with options that couple frames).
     solver : "auto", "schur-gn" or "ipopt"
         ``auto`` takes ``schur-gn`` unless an option couples frames.
     max_iter : int
@@ -98,6 +101,7 @@ class DesignOptions:
     max_speed_rad_s: float | None = None
     smooth_weight: float = 0.0
     shape_weight: float = 0.01
+    objective: Literal["sum", "worst_trial"] = "sum"
     solver: Literal["auto", "schur-gn", "ipopt"] = "auto"
     max_iter: int = 200
     rel_tol: float = 1e-10
@@ -468,7 +472,8 @@ class _Model:
     forward kinematics (scored by the per-frame fit).
     """
 
-    def __init__(self, structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions):
+    def __init__(self, structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions,
+                 trial_weight: np.ndarray | None = None):
         self.s = structure
         self.n, self.m = structure.n_joints, structure.n_markers
         self.p = 2 * self.n + 2 * self.m
@@ -482,6 +487,10 @@ class _Model:
         self.y_rows[:t] = data.xy0.reshape(t, 2 * self.m)
         self.w_rows = np.zeros((padded, self.m))
         self.w_rows[:t] = data.weights
+        self.trial_weight = np.ones(len(data.trial_names)) if trial_weight is None else trial_weight
+        # A trial's weight scales every residual of its frames; the per-frame
+        # angle optima do not change, only the geometry's balance.
+        self.w_rows[:t] *= np.sqrt(self.trial_weight[data.trial_of_frame])[:, None]
 
     def split(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return theta[:2 * self.n].reshape(self.n, 2), theta[2 * self.n:].reshape(self.m, 2)
@@ -629,7 +638,7 @@ class _GeometryQP:
 
 
 def solve_schur(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions,
-                start: Chain, q0: np.ndarray) -> DesignFit:
+                start: Chain, q0: np.ndarray, trial_weight: np.ndarray | None = None) -> DesignFit:
     """Solve the frame-separable design problem (see the module docstring).
 
     Variable projection: the angles are always the exact per-frame optimum
@@ -641,7 +650,7 @@ def solve_schur(structure: Structure, data: FitData, rest: np.ndarray, options: 
     when a step fails to descend.
     """
     t0 = time.perf_counter()
-    model = _Model(structure, data, rest, options)
+    model = _Model(structure, data, rest, options, trial_weight)
     bands = Bands.of(structure, rest, options.max_depth_m)
     qp = _GeometryQP(model, bands, options.min_link_m)
     lo = np.full(structure.n_joints, options.joint_lo_rad)
@@ -652,7 +661,7 @@ def solve_schur(structure: Structure, data: FitData, rest: np.ndarray, options: 
         """The optimal angles for ``theta`` and the objective there (the
         per-frame fit scores itself with the chain's forward kinematics)."""
         fit = fit_chains([model.chain(theta)], data, lo, hi, inner, start_q=guess)[0]
-        return fit.q, fit.sse_m2 + model.prior(theta)
+        return fit.q, float(fit.trial_sse_m2 @ model.trial_weight) + model.prior(theta)
 
     theta = np.r_[start.centres.ravel(), start.shape.ravel()]
     q, cost = angles(theta, np.asarray(q0, dtype=float))
@@ -847,9 +856,52 @@ def _fit_from(structure: Structure, data: FitData, rest: np.ndarray, options: De
     lo = np.full(structure.n_joints, options.joint_lo_rad)
     hi = np.full(structure.n_joints, options.joint_hi_rad)
     q0 = fit_chains([chain], data, lo, hi, SolverOptions(), start_q=q_guess)[0].q
+    if options.objective == "worst_trial":
+        if options.backend == "ipopt":
+            raise ValueError("the worst-trial objective cannot be combined with smoothness or a speed limit")
+        return solve_worst_trial(structure, data, rest, options, chain, q0)
     if options.backend == "ipopt":
         return solve_ipopt(structure, data, rest, options, chain, q0, rate_hz)
     return solve_schur(structure, data, rest, options, chain, q0)
+
+
+def solve_worst_trial(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions,
+                      start: Chain, q0: np.ndarray, rounds: int = 40, rate: float = 4.0) -> DesignFit:
+    """Minimise the worst trial's mean squared error by multiplicative
+    weights on the trials: each round solves the weighted sum exactly
+    (:func:`solve_schur`, warm-started) and raises the weight of the trials
+    whose error is near the worst. Returns the round with the lowest worst
+    error; ``objective`` is that error, m^2. A heuristic for the minimax,
+    not a certificate: ``status`` says whether the last rounds stopped
+    improving it (by < 0.01 %)."""
+    t0 = time.perf_counter()
+    k = len(data.trial_names)
+    samples = np.bincount(data.trial_of_frame, data.observed.sum(1), minlength=k).astype(float)
+    active = samples > 0
+    share = np.where(active, 1.0, 0.0)
+    share /= share.sum()
+    best, stalled, its = None, 0, 0
+    chain, q = start, q0
+    for _ in range(rounds):
+        weight = np.where(active, share * samples.sum() / np.maximum(samples, 1), 0.0)
+        fit = solve_schur(structure, data, rest, options, chain, q, weight)
+        its += fit.iterations
+        mse = np.where(active, fit.trial_sse_m2 / np.maximum(samples, 1), 0.0)
+        worst = float(mse.max())
+        if best is None or worst < best.objective * (1 - 1e-4):
+            stalled = 0
+        else:
+            stalled += 1
+        if best is None or worst < best.objective:
+            best = replace(fit, objective=worst)
+        if stalled >= 3:
+            break
+        chain, q = fit.chain, fit.q
+        share = share * np.exp(rate * (mse / worst - 1.0))
+        share = np.where(active, share, 0.0) / share[active].sum()
+    status = "converged" if stalled >= 3 and best.status == "converged" else "max_iter"
+    return replace(best, iterations=its, status=status, solver="schur-gn, multiplicative trial weights",
+                   elapsed_s=time.perf_counter() - t0)
 
 
 def design_violations_of_centres(structure: Structure, rest: np.ndarray, options: DesignOptions,

@@ -135,6 +135,15 @@ class DesignScore:
     def sse_m2(self) -> float:
         return self.fit.sse_m2 if self.fit is not None else float("nan")
 
+    @property
+    def key_m2(self) -> float:
+        """What the search ranks by, as an SSE (m^2): the SSE, or for the
+        worst-trial objective the worst trial's mean square times every
+        sample (never below the SSE, so the SSE bounds still bound it)."""
+        if self.fit is None:
+            return float("nan")
+        return search_key(self.fit)
+
 
 @dataclass(frozen=True)
 class DesignSearchResult:
@@ -336,10 +345,16 @@ def _search_count(structures: list[Structure], data: FitData, subject_of_frame, 
             log.warning("structure %s: fit %.6g below its bound %.6g", s.label(names), fit.sse_m2, lower[k])
         settled[k] = DesignScore(s, s.label(names), "fitted", float(lower[k]), fit,
                                  subject_errors(fit, data, subject_of_frame, subjects))
-        incumbent = min(incumbent, fit.sse_m2)
+        incumbent = min(incumbent, search_key(fit))
         if progress:
             progress(rank + 1)
     return [settled[k] for k in range(len(structures))]
+
+
+def search_key(fit: DesignFit) -> float:
+    if "trial weights" in fit.solver:
+        return fit.objective * fit.n_samples
+    return fit.sse_m2
 
 
 def screening_errors(structures: list[Structure], data: FitData, rest: np.ndarray,
@@ -384,8 +399,8 @@ def _best_per_count(scores: list[DesignScore], names, tie_tolerance: float) -> d
         fitted = [s for s in scores if s.n_joints == n and s.status == "fitted"]
         if not fitted:
             continue
-        low = min(s.sse_m2 for s in fitted)
-        tied = [s for s in fitted if s.sse_m2 <= low * (1 + tie_tolerance)]
+        low = min(s.key_m2 for s in fitted)
+        tied = [s for s in fitted if s.key_m2 <= low * (1 + tie_tolerance)]
         pick = max(tied, key=lambda s: s.structure.starts)
         best[n] = replace(pick, tied_with=tuple(s.label for s in tied if s is not pick))
     return best
@@ -396,7 +411,7 @@ def choose(best: dict[int, DesignScore], tolerance: float) -> DesignScore:
     at the largest joint count searched."""
     top = best[max(best)]
     for n in sorted(best):
-        if best[n].fit.rms_m <= top.fit.rms_m * (1.0 + tolerance):
+        if best[n].key_m2 <= top.key_m2 * (1.0 + tolerance) ** 2:  # RMS within tolerance
             return best[n]
     return top
 

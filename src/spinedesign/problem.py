@@ -94,6 +94,7 @@ class ConstraintSpec(_Strict):
 class SearchSpec(_Strict):
     mode: Literal["design", "paper"] = "design"
     tolerance_pct: float = Field(default=10.0, ge=0)
+    objective: Literal["sum", "worst_trial"] = "sum"
     smooth: float = Field(default=0.0, ge=0)
     shape_weight: float = Field(default=0.01, gt=0)
     joints: str | None = None

@@ -160,7 +160,7 @@ def _design_mode_dict(study: Study, result: DesignSearchResult, design: Design) 
         "constraints": {"min_link_mm": opts.min_link_m * 1000, "max_depth_mm": opts.max_depth_m * 1000,
                         "joint_range_deg": [float(np.rad2deg(opts.joint_lo_rad)), float(np.rad2deg(opts.joint_hi_rad))],
                         "max_speed_deg_s": None if opts.max_speed_rad_s is None else float(np.rad2deg(opts.max_speed_rad_s)),
-                        "smooth": opts.smooth_weight, "shape_weight": opts.shape_weight},
+                        "objective": opts.objective, "smooth": opts.smooth_weight, "shape_weight": opts.shape_weight},
         "best": best,
         "search": {**{k.replace(" ", "_"): v for k, v in counts.items()},
                    "exact": counts["screened out"] == 0,
