@@ -249,14 +249,20 @@ def _plot_design_errors(result: DesignSearchResult, path: Path) -> None:
     ax.plot(ks, [result.best[k].fit.rms_m * 1000 for k in ks], "o-", color="C0", lw=2, label="best", zorder=3)
     c = result.chosen
     ax.plot([c.n_joints], [c.fit.rms_m * 1000], "*", ms=16, color="C3", label=f"design: {c.label}", zorder=4)
+    _finish_error_plot(fig, ax, ks, "Design mode: error vs number of joints (cf. paper Fig. 8a)", path)
+
+
+def _finish_error_plot(fig, ax, ks: list[int], title: str, path: Path) -> None:
     ax.set_xlabel("number of movable joints")
     ax.set_ylabel("RMS marker error (mm)")
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+    ax.tick_params(axis="y", which="minor", labelsize=7)
     ax.set_xticks(ks)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    ax.set_title("Design mode: error vs number of joints (cf. paper Fig. 8a)", fontsize=10)
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -291,19 +297,7 @@ def plot_error_vs_joints(result, path: Path) -> None:
     chosen = result.chosen
     ax.plot([chosen.n_joints], [chosen.fit.rms_m * 1000], "*", ms=16, color="C3", label=f"design: {chosen.label}",
             zorder=4)
-    ax.set_xlabel("number of movable joints")
-    ax.set_ylabel("RMS marker error (mm)")
-    ax.set_yscale("log")
-    ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
-    ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
-    ax.tick_params(axis="y", which="minor", labelsize=7)
-    ax.set_xticks(ks)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title("Error vs number of joints (cf. paper Fig. 8a)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _finish_error_plot(fig, ax, ks, "Error vs number of joints (cf. paper Fig. 8a)", path)
 
 
 def plot_postures(study: Study, result, path: Path) -> None:
