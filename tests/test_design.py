@@ -282,3 +282,19 @@ def test_cli_verify_and_per_subject(tmp_path, capsys):
     code = main(["optimize", "--joints", "SACR+T12", "--mode", "paper", "--out", str(tmp_path / "p")])
     _, err = capsys.readouterr()
     assert code == 2 and "--mode design" in err
+
+
+def test_joints_on_marker_sites_tie_and_the_documented_rule_picks_the_paper_structure():
+    """Joints exactly on markers 0, 3 and 6: the marker on a joint fits equally
+    well on either link, so neighbouring structures tie; the tie goes to the
+    largest starts (the paper's convention) and the tie is reported."""
+    pl = planted_chain(9, (0, 3, 6), noise_m=0.001, duration_s=1.0, seed=4)
+    data = FitData(pl.xy, pl.trial_of_frame, pl.motions)
+    res = search_designs(data, np.zeros(data.n_frames, int), ("s",), pl.chain.shape, pl.names,
+                         DesignSearchOptions(max_joints=3))
+    best = res.best[3]
+    assert best.structure == Structure(9, (1, 4, 7))
+    assert best.tied_with  # e.g. M0+M2+M6: marker 3 on the upper link instead
+    err = np.linalg.norm(best.fit.chain.centres - pl.chain.centres, axis=1)
+    assert err.max() < 3e-3
+    assert best.fit.rms_m < _truth_rms(pl) * 1.001
