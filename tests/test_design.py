@@ -298,3 +298,13 @@ def test_joints_on_marker_sites_tie_and_the_documented_rule_picks_the_paper_stru
     err = np.linalg.norm(best.fit.chain.centres - pl.chain.centres, axis=1)
     assert err.max() < 3e-3
     assert best.fit.rms_m < _truth_rms(pl) * 1.001
+
+
+def test_same_input_same_output(deep):
+    pl, data = deep
+    s = Structure(9, (1, 4, 7))
+    a = fit_design(s, data, pl.chain.shape, DesignOptions())
+    b = fit_design(s, data, pl.chain.shape, DesignOptions())
+    assert a.sse_m2 == b.sse_m2
+    np.testing.assert_array_equal(a.chain.centres, b.chain.centres)
+    np.testing.assert_array_equal(a.q, b.q)
