@@ -391,7 +391,7 @@ def solve_ipopt(structure: Structure, data: FitData, rest: np.ndarray, options: 
     status = "converged" if stats["success"] else f"ipopt: {stats['return_status']}"
     chain = Chain(structure, centres, shape)
     return _result(chain, data, rest, options, q, float(sol["f"]), int(stats["iter_count"]), status, "ipopt",
-                   None, time.perf_counter() - t0)
+                   None, time.perf_counter() - t0, rate_hz)
 
 
 # --------------------------------------------------------------------------- #
@@ -924,7 +924,7 @@ def design_violations_of_centres(structure: Structure, rest: np.ndarray, options
 
 def _result(chain: Chain, data: FitData, rest: np.ndarray, options: DesignOptions, q: np.ndarray,
             objective: float, iterations: int, status: str, solver: str, hess: np.ndarray | None,
-            elapsed: float) -> DesignFit:
+            elapsed: float, rate_hz: float | None = None) -> DesignFit:
     res = forward(chain, q) - data.xy0
     d2 = (res * res).sum(-1) * data.weights
     per = d2.sum(1)
@@ -938,6 +938,13 @@ def _result(chain: Chain, data: FitData, rest: np.ndarray, options: DesignOption
                                                                                      chain.shape.ravel()])
     sd = _centre_sd(hess, chain.n_joints, sse, n_samples * 2, q.size + hess.shape[0])
     active = _active(chain, rest, options, q)
+    if options.max_speed_rad_s is not None and rate_hz is not None:
+        same = data.trial_of_frame[1:] == data.trial_of_frame[:-1]
+        speed = np.abs(np.diff(q, axis=0))[same] * rate_hz
+        for a in range(chain.n_joints):
+            share = float(np.mean(speed[:, a] >= options.max_speed_rad_s * (1 - 1e-4))) * 100 if len(speed) else 0.0
+            if share > 0:
+                active += (f"J{a + 1} at max speed in {share:.1f}% of frame steps",)
     return DesignFit(chain.structure, chain, q, sse, n_samples, float(np.sqrt(d2.max(initial=0.0))), trial_sse,
                      trial_n, objective, iterations, status, solver, sd, active, elapsed)
 
