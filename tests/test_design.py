@@ -50,7 +50,7 @@ def test_kernel_derivatives_match_finite_differences(deep):
     n, p = 3, model.p
     g_q = out[t, n * n:n * n + n * (p + 1)].reshape(p + 1, n)[-1]  # last column of [H_qt g_q]
     np.testing.assert_allclose(g_q, grad[:3], atol=1e-8)
-    g_theta = out[t, -p - 1:-1]
+    g_theta = out[t, -p:]  # the last block
     np.testing.assert_allclose(g_theta, grad[3:], atol=1e-8)
     h_qq = out[t, :n * n].reshape(n, n)
     fd = np.array([[(half(x0 + h * (ei + ej)) - half(x0 + h * (ei - ej)) - half(x0 - h * (ei - ej))

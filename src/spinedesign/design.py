@@ -123,7 +123,7 @@ def make_free_design(score, names: tuple[str, ...], rest: np.ndarray, options, r
     the top link to the top marker's fitted place). The band, min-link and
     speed constraints are checked here against the fitted values.
     """
-    from .design_fit import design_violations_of_centres
+    from .design_fit import design_violations_of_centres, joint_speeds
 
     fit = score.fit
     chain = fit.chain
@@ -146,8 +146,7 @@ def make_free_design(score, names: tuple[str, ...], rest: np.ndarray, options, r
         links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), tuple(names[bounds[a]:bounds[a + 1]])))
     checks = list(design_violations_of_centres(structure, rest, options, chain.centres))
     if options.max_speed_rad_s is not None and rate_hz is not None and trial_of_frame is not None:
-        same = trial_of_frame[1:] == trial_of_frame[:-1]
-        speed = np.abs(np.diff(q, axis=0))[same] * rate_hz
+        speed = joint_speeds(q, trial_of_frame, rate_hz)
         if speed.size and speed.max() > options.max_speed_rad_s * (1 + 1e-6) + 1e-9:
             checks.append(f"joint speed {np.rad2deg(speed.max()):.2f} deg/s exceeds "
                           f"{np.rad2deg(options.max_speed_rad_s):g} deg/s")

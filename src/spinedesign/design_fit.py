@@ -154,21 +154,20 @@ class Bands:
         return (self.origin + (np.asarray(along_frac) * self.length)[:, None] * self.tangent
                 + np.asarray(depth_m)[:, None] * self.normal)
 
-    def linear(self, n_theta: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
-        """Rows ``G theta >= h`` of the band constraints and their names."""
+    def linear(self, n_theta: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``G theta >= h`` of the band constraints (theta starts with
+        the centres, row-major): along >= 0, along <= length, depth >= 0 and
+        depth <= max_depth for each joint."""
         n = len(self.length)
-        rows, h, names = [], [], []
+        rows, h = [], []
         for a in range(n):
-            for vec, sign, bound, name in ((self.tangent[a], 1, 0.0, "along>=0"),
-                                           (self.tangent[a], -1, -self.length[a], "along<=1"),
-                                           (self.normal[a], 1, 0.0, "depth>=0"),
-                                           (self.normal[a], -1, -self.max_depth_m, "depth<=max")):
+            for vec, sign, bound in ((self.tangent[a], 1, 0.0), (self.tangent[a], -1, -self.length[a]),
+                                     (self.normal[a], 1, 0.0), (self.normal[a], -1, -self.max_depth_m)):
                 g = np.zeros(n_theta)
                 g[2 * a:2 * a + 2] = sign * vec
                 rows.append(g)
                 h.append(bound + sign * float(vec @ self.origin[a]))
-                names.append(f"J{a + 1} {name}")
-        return np.array(rows).reshape(-1, n_theta), np.array(h), names
+        return np.array(rows).reshape(-1, n_theta), np.array(h)
 
 
 def link_feasible(structure: Structure, rest: np.ndarray, options: DesignOptions) -> bool:
@@ -226,6 +225,24 @@ class DesignFit(ErrorSummary):
 # --------------------------------------------------------------------------- #
 # The CasADi statement of the problem.
 # --------------------------------------------------------------------------- #
+def frame_residual(structure: Structure):
+    """The design problem's one statement: CasADi SX function
+    ``e = w * (p(q, theta) - y)`` of one frame, with q (n) the angles, theta
+    (P) the geometry ``[c_1x, c_1y, ..., r_0x, r_0y, ...]``, y (2M) the
+    markers ``x0, y0, x1, ...`` and w (M) the 0/1 weights; e (2M) in the
+    order of y. Both solvers are built from it."""
+    import casadi as ca
+
+    n, m = structure.n_joints, structure.n_markers
+    fk = casadi_structure_forward(structure)
+    q, th = ca.SX.sym("q", n), ca.SX.sym("theta", 2 * n + 2 * m)
+    y, w = ca.SX.sym("y", 2 * m), ca.SX.sym("w", m)
+    centres, shape = ca.reshape(th[:2 * n], 2, n).T, ca.reshape(th[2 * n:], 2, m).T
+    p = fk(q, centres, shape)
+    e = ca.vec(((p - ca.reshape(y, 2, m).T) * ca.repmat(w, 1, 2)).T)
+    return ca.Function("frame_residual", [q, th, y, w], [e], ["q", "theta", "y", "w"], ["e"])
+
+
 def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions,
                    rate_hz: float | None = None):
     """The design NLP in CasADi: ``(nlp, bounds, frame_sse)``.
@@ -258,13 +275,13 @@ def casadi_problem(structure: Structure, data: FitData, rest: np.ndarray, option
     prior = rho * ca.sumsqr(r - ca.DM(rest))
     length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())
     smooth = 0
-    same_trial = np.flatnonzero(data.trial_of_frame[1:] == data.trial_of_frame[:-1])
+    same_trial = same_trial_steps(data.trial_of_frame)
     if options.smooth_weight > 0 and len(same_trial):
         dq = qs[:, same_trial + 1] - qs[:, same_trial]
         smooth = options.smooth_weight * length ** 2 * ca.sumsqr(dq)
     g_parts, lbg, ubg = [], [], []
     bands = Bands.of(structure, rest, options.max_depth_m)
-    gmat, h, _ = bands.linear(p_theta)
+    gmat, h = bands.linear(p_theta)
     # IPOPT meets inequalities only to its tolerance: state them a hair
     # inside, so that its solution passes the exact checks of every output.
     inside = 1e-7
@@ -397,24 +414,6 @@ def solve_ipopt(structure: Structure, data: FitData, rest: np.ndarray, options: 
 # --------------------------------------------------------------------------- #
 # The structured Gauss-Newton solver.
 # --------------------------------------------------------------------------- #
-def frame_residual(structure: Structure):
-    """The design problem's one statement: CasADi SX function
-    ``e = w * (p(q, theta) - y)`` of one frame, with q (n) the angles, theta
-    (P) the geometry ``[c_1x, c_1y, ..., r_0x, r_0y, ...]``, y (2M) the
-    markers ``x0, y0, x1, ...`` and w (M) the 0/1 weights; e (2M) in the
-    order of y. Both solvers are built from it."""
-    import casadi as ca
-
-    n, m = structure.n_joints, structure.n_markers
-    fk = casadi_structure_forward(structure)
-    q, th = ca.SX.sym("q", n), ca.SX.sym("theta", 2 * n + 2 * m)
-    y, w = ca.SX.sym("y", 2 * m), ca.SX.sym("w", m)
-    centres, shape = ca.reshape(th[:2 * n], 2, n).T, ca.reshape(th[2 * n:], 2, m).T
-    p = fk(q, centres, shape)
-    e = ca.vec(((p - ca.reshape(y, 2, m).T) * ca.repmat(w, 1, 2)).T)
-    return ca.Function("frame_residual", [q, th, y, w], [e], ["q", "theta", "y", "w"], ["e"])
-
-
 COMPILE_FROM_FRAMES = 3000  # below this, CasADi's virtual machine is cheaper than compiling
 
 
@@ -424,12 +423,11 @@ def frame_kernel(structure: Structure, compile_c: bool = True):
 
     One SX function of a frame's angles q (n), the geometry theta (P), the
     markers y (2M: x0, y0, x1, ...) and the weights w (M) gives, for the
-    weighted residual ``e = w (p(q, theta) - y)`` and its Jacobians
-    ``Jq = de/dq`` and ``Jt = de/dtheta``::
+    weighted residual ``e`` of :func:`frame_residual`::
 
-        [vec(H_qq), vec([H_qt  g_q]), nonzeros(H_tt), g_t, e'e]
+        [vec(H_qq), vec([H_qt  g_q]), nonzeros(H_tt), g_t]
 
-    with ``H`` the exact Hessian and ``g`` the gradient of ``1/2 |e|^2``
+    with ``H`` the exact Hessian and ``g`` the gradient of ``1/2 |e|^2``.
 
     It is compiled (see :mod:`spinedesign._compiled`) and mapped over blocks
     of ``_CHUNK`` frames on two threads. Returns ``(call, pattern)`` with the
@@ -453,7 +451,7 @@ def frame_kernel(structure: Structure, compile_c: bool = True):
     g_q, g_t = grad[:n], grad[n:]
     rows, cols = h_tt.sparsity().get_triplet()
     out = ca.vertcat(ca.vec(ca.densify(h_qq)), ca.vec(ca.densify(ca.horzcat(h_qt, g_q))),
-                     ca.vertcat(*h_tt.nonzeros()), ca.densify(g_t), ca.sumsqr(e))
+                     ca.vertcat(*h_tt.nonzeros()), ca.densify(g_t))
     tag = "s" + "_".join(map(str, structure.starts)) + f"_m{m}"
     frame = ca.Function(f"design_frame_{tag}", [q, th, y, w], [out])
     if compile_c:
@@ -565,14 +563,15 @@ class _GeometryQP:
     qpOASES prints a banner into the command line's output.
     """
 
-    def __init__(self, model: _Model, bands: Bands, min_link_m: float):
-        self.n, self.min_link = model.n, min_link_m
-        self.g, self.h, self.names = bands.linear(2 * model.n)
+    def __init__(self, n_joints: int, bands: Bands, min_link_m: float):
+        self.n, self.min_link = n_joints, min_link_m
+        self.g, self.h = bands.linear(2 * n_joints)
+        self.link_lam: np.ndarray | None = None  # min-link multipliers of the last step
 
-    def constraints(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    def constraints(self, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Band rows and min-link rows linearised at ``centres`` (row-major)."""
         c = centres.reshape(self.n, 2)
-        rows, h, names = [self.g], [self.h], list(self.names)
+        rows, h = [self.g], [self.h]
         for a in range(self.n - 1):
             v = c[a + 1] - c[a]
             u = v / max(np.linalg.norm(v), 1e-12)
@@ -580,14 +579,11 @@ class _GeometryQP:
             row[2 * a:2 * a + 2], row[2 * a + 2:2 * a + 4] = -u, u
             rows.append(row[None, :])
             h.append(np.array([self.min_link]))
-            names.append(f"J{a + 1}-J{a + 2} min_link")
-        return np.vstack(rows), np.concatenate(h), names
-
-    link_lam: np.ndarray | None = None  # min-link multipliers of the last step
+        return np.vstack(rows), np.concatenate(h)
 
     def step(self, s_mat: np.ndarray, s_vec: np.ndarray, theta: np.ndarray) -> np.ndarray:
         k = 2 * self.n
-        g, h, _ = self.constraints(theta[:k])
+        g, h = self.constraints(theta[:k])
         slack = g @ theta[:k] - h
         bent = self.link_lam is not None and bool(np.any(self.link_lam > 0))
         if not bent:
@@ -652,7 +648,7 @@ def solve_schur(structure: Structure, data: FitData, rest: np.ndarray, options: 
     t0 = time.perf_counter()
     model = _Model(structure, data, rest, options, trial_weight)
     bands = Bands.of(structure, rest, options.max_depth_m)
-    qp = _GeometryQP(model, bands, options.min_link_m)
+    qp = _GeometryQP(structure.n_joints, bands, options.min_link_m)
     lo = np.full(structure.n_joints, options.joint_lo_rad)
     hi = np.full(structure.n_joints, options.joint_hi_rad)
     inner = SolverOptions()
@@ -937,14 +933,7 @@ def _result(chain: Chain, data: FitData, rest: np.ndarray, options: DesignOption
         hess = _Model(chain.structure, data, rest, options).reduced_hessian(q, np.r_[chain.centres.ravel(),
                                                                                      chain.shape.ravel()])
     sd = _centre_sd(hess, chain.n_joints, sse, n_samples * 2, q.size + hess.shape[0])
-    active = _active(chain, rest, options, q)
-    if options.max_speed_rad_s is not None and rate_hz is not None:
-        same = data.trial_of_frame[1:] == data.trial_of_frame[:-1]
-        speed = np.abs(np.diff(q, axis=0))[same] * rate_hz
-        for a in range(chain.n_joints):
-            share = float(np.mean(speed[:, a] >= options.max_speed_rad_s * (1 - 1e-4))) * 100 if len(speed) else 0.0
-            if share > 0:
-                active += (f"J{a + 1} at max speed in {share:.1f}% of frame steps",)
+    active = _active(chain, rest, options, q, data.trial_of_frame, rate_hz)
     return DesignFit(chain.structure, chain, q, sse, n_samples, float(np.sqrt(d2.max(initial=0.0))), trial_sse,
                      trial_n, objective, iterations, status, solver, sd, active, elapsed)
 
@@ -961,7 +950,19 @@ def _centre_sd(hess: np.ndarray, n: int, sse: float, n_res: int, n_par: int) -> 
                      for a in range(n)])
 
 
-def _active(chain: Chain, rest: np.ndarray, options: DesignOptions, q: np.ndarray, tol: float = 1e-6) -> tuple:
+def same_trial_steps(trial_of_frame: np.ndarray) -> np.ndarray:
+    """Indices t whose frames t and t+1 belong to the same trial."""
+    return np.flatnonzero(trial_of_frame[1:] == trial_of_frame[:-1])
+
+
+def joint_speeds(q: np.ndarray, trial_of_frame: np.ndarray, rate_hz: float) -> np.ndarray:
+    """``|q_(t+1) - q_t| * rate`` over the steps within a trial, (steps, n), rad/s."""
+    steps = same_trial_steps(trial_of_frame)
+    return np.abs(q[steps + 1] - q[steps]) * rate_hz
+
+
+def _active(chain: Chain, rest: np.ndarray, options: DesignOptions, q: np.ndarray, trial_of_frame: np.ndarray,
+            rate_hz: float | None, tol: float = 1e-6) -> tuple:
     """The constraints that hold with equality at the solution, as text."""
     out = []
     bands = Bands.of(chain.structure, rest, options.max_depth_m)
@@ -986,4 +987,10 @@ def _active(chain: Chain, rest: np.ndarray, options: DesignOptions, q: np.ndarra
             out.append(f"J{a + 1} at lower angle limit in {lo:.1f}% of frames")
         if hi > 0:
             out.append(f"J{a + 1} at upper angle limit in {hi:.1f}% of frames")
+    if options.max_speed_rad_s is not None and rate_hz is not None:
+        speed = joint_speeds(q, trial_of_frame, rate_hz)
+        for a in range(chain.n_joints):
+            share = float(np.mean(speed[:, a] >= options.max_speed_rad_s * (1 - 1e-4))) * 100 if len(speed) else 0.0
+            if share > 0:
+                out.append(f"J{a + 1} at max speed in {share:.1f}% of frame steps")
     return tuple(out)
