@@ -48,10 +48,11 @@ from typing import Callable
 
 import numpy as np
 
-from .chain import Structure
+from .chain import Chain, Structure
 from .design_fit import Bands, DesignFit, DesignOptions, feasible_centres, fit_design, link_feasible, start_chain
 from .errors import InfeasibleError, ProblemError
 from .fit import FitData
+from .search import subject_correlation
 
 log = logging.getLogger(__name__)
 
@@ -165,15 +166,8 @@ class DesignSearchResult:
     def subject_correlation(self) -> dict | None:
         """Pearson and Spearman correlation of the per-structure errors of the
         first two subjects (the paper's Fig. 8b), over the fitted structures."""
-        subjects = list(self.groups)
-        fitted = [s for s in self.scores if s.status == "fitted"]
-        if len(subjects) < 2 or len(fitted) < 3:
-            return None
-        a = np.array([s.subject_mse_m2[subjects[0]] for s in fitted])
-        b = np.array([s.subject_mse_m2[subjects[1]] for s in fitted])
-        rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731
-        return {"subjects": subjects[:2], "n_structures": len(fitted), "over": "fitted structures",
-                "pearson": float(np.corrcoef(a, b)[0, 1]), "spearman": float(np.corrcoef(rank(a), rank(b))[0, 1])}
+        out = subject_correlation(self.groups, [s.subject_mse_m2 for s in self.scores if s.status == "fitted"])
+        return None if out is None else {**out, "over": "fitted structures"}
 
 
 # --------------------------------------------------------------------------- #
@@ -192,7 +186,6 @@ class GroupBounds:
         self.complete = bool(self.obs.all())
         if self.complete:
             self.second = self.z.T @ self.z.conj()  # (M, M): sum_t z z^H
-            self.first = self.z.sum(0)
         w = data.weights
         n = np.maximum(w.sum(0), 1)
         mean = (self.z * w).sum(0) / n
@@ -297,14 +290,11 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
         done += len(group)
         if progress:
             progress(done, total)
-    best = _best_per_count(scores, names, options.tie_tolerance)
-    scores = [best.get(s.n_joints, s) if best.get(s.n_joints) and best[s.n_joints].structure == s.structure else s
-              for s in scores]
+    best = _best_per_count(scores, options.tie_tolerance)
     if options.verify:
-        for n, score in list(best.items()):
-            best[n] = verify_score(score, data, subject_of_frame, subjects, rest, options, rate_hz)
-        scores = [best[s.n_joints] if s.n_joints in best and best[s.n_joints].structure == s.structure else s
-                  for s in scores]
+        best = {n: verify_score(score, data, subject_of_frame, subjects, rest, options, rate_hz)
+                for n, score in best.items()}
+    scores = [_as_best(s, best) for s in scores]
     if not best:
         raise InfeasibleError("no structure meets the constraints")
     chosen = choose(best, options.tolerance)
@@ -380,20 +370,23 @@ def screening_errors(structures: list[Structure], data: FitData, rest: np.ndarra
 
 
 def subject_errors(fit: DesignFit, data: FitData, subject_of_frame: np.ndarray, subjects) -> dict[str, float]:
-    """Each subject's mean squared marker distance under a pooled fit, m^2."""
-    from .chain import forward
-
-    d = forward(fit.chain, fit.q) - data.xy0
-    per = ((d * d).sum(-1) * data.weights).sum(1)
-    cnt = data.observed.sum(1)
-    out = {}
-    for k, name in enumerate(subjects):
-        sel = subject_of_frame == k
-        out[name] = float(per[sel].sum() / max(cnt[sel].sum(), 1))
-    return out
+    """Each subject's mean squared marker distance under a pooled fit, m^2,
+    from the fit's per-trial errors (every trial belongs to one subject)."""
+    subject_of_trial = np.zeros(len(data.trial_names), dtype=int)
+    subject_of_trial[data.trial_of_frame] = subject_of_frame
+    return {name: float(fit.trial_sse_m2[subject_of_trial == k].sum()
+                        / max(fit.trial_samples[subject_of_trial == k].sum(), 1))
+            for k, name in enumerate(subjects)}
 
 
-def _best_per_count(scores: list[DesignScore], names, tie_tolerance: float) -> dict[int, DesignScore]:
+def _as_best(score: DesignScore, best: dict[int, DesignScore]) -> DesignScore:
+    """The best-of-its-count version of a score (with its ties and
+    verification), or the score itself."""
+    top = best.get(score.n_joints)
+    return top if top is not None and top.structure == score.structure else score
+
+
+def _best_per_count(scores: list[DesignScore], tie_tolerance: float) -> dict[int, DesignScore]:
     best: dict[int, DesignScore] = {}
     for n in sorted({s.n_joints for s in scores}):
         fitted = [s for s in scores if s.n_joints == n and s.status == "fitted"]
@@ -429,7 +422,7 @@ def verify_score(score: DesignScore, data: FitData, subject_of_frame, subjects, 
     for _ in range(options.n_verify_starts):
         centres = bands.point(rng.uniform(0, 1, n), rng.uniform(0, opts.max_depth_m, n))
         shape = rest + rng.uniform(-0.005, 0.005, rest.shape)
-        starts.append(type(starts[0])(s, centres, shape))
+        starts.append(Chain(s, centres, shape))
     guesses = [None, None] + [rng.uniform(opts.joint_lo_rad, opts.joint_hi_rad, (data.n_frames, n))
                               for _ in range(options.n_verify_starts)]
     fits = [fit_design(s, data, rest, opts, starts=(ch,), q_guess=g, rate_hz=rate_hz)

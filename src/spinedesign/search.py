@@ -145,18 +145,25 @@ class SearchResult:
     def subject_correlation(self) -> dict | None:
         """Pearson and Spearman correlation of the per-structure errors of the
         first two subjects (the paper's Fig. 8b), over every structure."""
-        subjects = list(self.groups)
-        if len(subjects) < 2 or len(self.scores) < 3:
-            return None
-        a = np.array([s.subject_mse_m2[subjects[0]] for s in self.scores])
-        b = np.array([s.subject_mse_m2[subjects[1]] for s in self.scores])
-        ok = np.isfinite(a) & np.isfinite(b)
-        if ok.sum() < 3:
-            return None
-        rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731 - ties are rare in continuous errors
-        return {"subjects": subjects[:2], "n_structures": int(ok.sum()),
-                "pearson": float(np.corrcoef(a[ok], b[ok])[0, 1]),
-                "spearman": float(np.corrcoef(rank(a[ok]), rank(b[ok]))[0, 1])}
+        return subject_correlation(self.groups, [s.subject_mse_m2 for s in self.scores])
+
+
+def subject_correlation(subjects: tuple[str, ...], errors: list[dict[str, float]]) -> dict | None:
+    """Pearson and Spearman correlation between the first two subjects' errors
+    over structures (``errors``: per structure, subject -> MSE), as in the
+    paper's Fig. 8b; None with fewer than 2 subjects or 3 finite pairs."""
+    subjects = list(subjects)
+    if len(subjects) < 2 or len(errors) < 3:
+        return None
+    a = np.array([e[subjects[0]] for e in errors])
+    b = np.array([e[subjects[1]] for e in errors])
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3:
+        return None
+    rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731 - ties are rare in continuous errors
+    return {"subjects": subjects[:2], "n_structures": int(ok.sum()),
+            "pearson": float(np.corrcoef(a[ok], b[ok])[0, 1]),
+            "spearman": float(np.corrcoef(rank(a[ok]), rank(b[ok]))[0, 1])}
 
 
 def joint_spacing(reference: np.ndarray, sites: tuple[int, ...]) -> float:
