@@ -84,10 +84,6 @@ def _apply(raw: dict, o: Overrides) -> dict:
         raw.setdefault(key, {})
     if o.markers is not None:
         raw["markers"] = o.markers
-    if o.max_joints is not None:
-        raw["constraints"]["max_joints"] = o.max_joints
-    if o.min_link_mm is not None:
-        raw["constraints"]["min_link_mm"] = o.min_link_mm
     if o.joint_range_deg is not None:
         raw["constraints"]["joint_range_deg"] = tuple(o.joint_range_deg)
     if o.reference is not None:
@@ -97,34 +93,22 @@ def _apply(raw: dict, o: Overrides) -> dict:
         raw["reference"]["kind"] = kind
         if file:
             raw["reference"]["static_file"] = str(Path(file).resolve())
-    if o.rest_seconds is not None:
-        raw["reference"]["rest_seconds"] = o.rest_seconds
-    if o.up is not None:
-        raw["plane"]["up"] = o.up
-    if o.forward is not None:
-        raw["plane"]["forward"] = o.forward
-    if o.base is not None:
-        if o.base not in ("fixed", "follow"):
-            raise ProblemError(f"--base {o.base!r}: expected fixed or follow")
-        raw["plane"]["base"] = o.base
-    if o.plane_per is not None:
-        if o.plane_per not in ("subject", "trial", "study"):
-            raise ProblemError(f"--plane-per {o.plane_per!r}: expected subject, trial or study")
-        raw["plane"]["per"] = o.plane_per
-    if o.tolerance_pct is not None:
-        raw["search"]["tolerance_pct"] = o.tolerance_pct
-    if o.mode is not None:
-        if o.mode not in ("design", "paper"):
-            raise ProblemError(f"--mode {o.mode!r}: expected design or paper")
-        raw["search"]["mode"] = o.mode
-    if o.objective is not None:
-        if o.objective not in ("sum", "worst-trial"):
-            raise ProblemError(f"--objective {o.objective!r}: expected sum or worst-trial")
-        raw["search"]["objective"] = o.objective.replace("-", "_")
-    for key, value, section in (("max_depth_mm", o.max_depth_mm, "constraints"),
-                                ("max_speed_deg_s", o.max_speed_deg_s, "constraints"),
-                                ("smooth", o.smooth, "search"), ("joints", o.joints, "search"),
-                                ("verify", o.verify, "search"), ("per_subject", o.per_subject, "search")):
+    choices = (("plane", "base", "--base", o.base, ("fixed", "follow")),
+               ("plane", "per", "--plane-per", o.plane_per, ("subject", "trial", "study")),
+               ("search", "mode", "--mode", o.mode, ("design", "paper")),
+               ("search", "objective", "--objective", o.objective, ("sum", "worst-trial")))
+    for section, key, flag, value, allowed in choices:
+        if value is not None:
+            if value not in allowed:
+                raise ProblemError(f"{flag} {value!r}: expected {', '.join(allowed[:-1])} or {allowed[-1]}")
+            raw[section][key] = value.replace("-", "_")
+    copies = (("constraints", "max_joints", o.max_joints), ("constraints", "min_link_mm", o.min_link_mm),
+              ("constraints", "max_depth_mm", o.max_depth_mm), ("constraints", "max_speed_deg_s", o.max_speed_deg_s),
+              ("reference", "rest_seconds", o.rest_seconds), ("plane", "up", o.up), ("plane", "forward", o.forward),
+              ("search", "tolerance_pct", o.tolerance_pct), ("search", "smooth", o.smooth),
+              ("search", "joints", o.joints), ("search", "verify", o.verify),
+              ("search", "per_subject", o.per_subject))
+    for section, key, value in copies:
         if value is not None:
             raw[section][key] = value
     return raw
