@@ -160,6 +160,11 @@ class DesignSearchResult:
     per_subject: dict[str, DesignFit] = field(default_factory=dict)
 
     @property
+    def n_samples(self) -> int:
+        """Observed samples of the study (every fit sees the same ones)."""
+        return self.chosen.fit.n_samples
+
+    @property
     def n_fitted(self) -> int:
         return sum(s.status == "fitted" for s in self.scores)
 

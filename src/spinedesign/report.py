@@ -78,7 +78,6 @@ def _design_structures_table(result: DesignSearchResult) -> pd.DataFrame:
     rows = []
     for s in result.scores:
         f = s.fit
-        n_samples = f.n_samples if f is not None else None
         best = result.best.get(s.n_joints)
         row = {
             "n_joints": s.n_joints,
@@ -87,9 +86,7 @@ def _design_structures_table(result: DesignSearchResult) -> pd.DataFrame:
             "rms_mm": f.rms_m * 1000 if f is not None else np.nan,
             "max_mm": f.max_m * 1000 if f is not None else np.nan,
             "mse_m2": f.mse_m2 if f is not None else np.nan,
-            "bound_rms_mm": (np.sqrt(s.bound_m2 / n_samples) * 1000 if n_samples and np.isfinite(s.bound_m2)
-                             else np.nan),
-            "bound_m2": s.bound_m2,
+            "bound_rms_mm": np.sqrt(s.bound_m2 / result.n_samples) * 1000,
             "converged": f.converged if f is not None else np.nan,
             "iterations": f.iterations if f is not None else np.nan,
             "best_for_n": best is not None and best.structure == s.structure,
@@ -100,15 +97,7 @@ def _design_structures_table(result: DesignSearchResult) -> pd.DataFrame:
         for subj, mse in s.subject_mse_m2.items():
             row[f"rms_mm_{subj}"] = float(np.sqrt(mse)) * 1000
         rows.append(row)
-    bound_n = {}
-    for s in result.scores:  # bound RMS needs a sample count; every fit of a study has the same one
-        if s.fit is not None:
-            bound_n = s.fit.n_samples
-            break
-    df = pd.DataFrame(rows)
-    if bound_n:
-        df["bound_rms_mm"] = np.sqrt(df["bound_m2"].astype(float) / bound_n) * 1000
-    return df.drop(columns=["bound_m2"])
+    return pd.DataFrame(rows)
 
 
 def links_table(design: Design) -> pd.DataFrame:
@@ -237,7 +226,7 @@ def _plot_design_errors(result: DesignSearchResult, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
     rng = np.random.default_rng(0)
     fitted = [s for s in result.scores if s.fit is not None]
-    n_samples = fitted[0].fit.n_samples
+    n_samples = result.n_samples
     x = np.array([s.n_joints for s in fitted]) + rng.uniform(-0.12, 0.12, len(fitted))
     ax.scatter(x, [s.fit.rms_m * 1000 for s in fitted], s=10, color="0.45", label="fitted structures", zorder=2)
     rest = [s for s in result.scores if s.fit is None and np.isfinite(s.bound_m2) and s.bound_m2 > 0]
