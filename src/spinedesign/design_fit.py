@@ -800,12 +800,13 @@ def feasible_centres(structure: Structure, rest: np.ndarray, options: DesignOpti
     return np.array([pts[a][picks[a]] for a in range(n)])
 
 
-def _feasible_start(structure: Structure, rest: np.ndarray, options: DesignOptions, chain: Chain) -> Chain:
-    """Move a start's centres to the nearest feasible grid placement."""
+def feasible_start(structure: Structure, rest: np.ndarray, options: DesignOptions, chain: Chain) -> Chain | None:
+    """``chain`` if its centres meet the constraints, else with them moved to
+    the nearest feasible grid placement; None when there is none."""
+    if not design_violations_of_centres(structure, rest, options, chain.centres):
+        return chain
     centres = feasible_centres(structure, rest, options, chain.centres)
-    if centres is None:
-        raise InfeasibleError(f"structure {structure.starts}: no centres meet the band and min-link constraints")
-    return Chain(structure, centres, chain.shape)
+    return None if centres is None else Chain(structure, centres, chain.shape)
 
 
 def fit_design(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions | None = None,
@@ -847,8 +848,10 @@ def fit_design(structure: Structure, data: FitData, rest: np.ndarray, options: D
 
 def _fit_from(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions, chain: Chain,
               rate_hz: float | None, q_guess: np.ndarray | None = None) -> DesignFit:
-    if design_violations_of_centres(structure, rest, options, chain.centres):
-        chain = _feasible_start(structure, rest, options, chain)
+    feasible = feasible_start(structure, rest, options, chain)
+    if feasible is None:
+        raise InfeasibleError(f"structure {structure.starts}: no centres meet the band and min-link constraints")
+    chain = feasible
     lo = np.full(structure.n_joints, options.joint_lo_rad)
     hi = np.full(structure.n_joints, options.joint_hi_rad)
     q0 = fit_chains([chain], data, lo, hi, SolverOptions(), start_q=q_guess)[0].q

@@ -49,7 +49,7 @@ from typing import Callable
 import numpy as np
 
 from .chain import Chain, Structure
-from .design_fit import Bands, DesignFit, DesignOptions, feasible_centres, fit_design, link_feasible, start_chain
+from .design_fit import Bands, DesignFit, DesignOptions, feasible_start, fit_design, link_feasible, start_chain
 from .errors import InfeasibleError, ProblemError
 from .fit import FitData
 from .search import subject_correlation
@@ -332,10 +332,11 @@ def _search_count(structures: list[Structure], data: FitData, subject_of_frame, 
         if keep is not None and k not in keep:
             settled[k] = DesignScore(s, s.label(names), "screened out", float(lower[k]))
             continue
-        if feasible_centres(s, rest, options.design, start_chain(s, rest, options.design, 0.5, 0.5).centres) is None:
+        start = feasible_start(s, rest, options.design, start_chain(s, rest, options.design, 0.5, 0.5))
+        if start is None:
             settled[k] = DesignScore(s, s.label(names), "infeasible", float(lower[k]))
             continue
-        fit = fit_design(s, data, rest, options.design, rate_hz=rate_hz)
+        fit = fit_design(s, data, rest, options.design, starts=(start,), rate_hz=rate_hz)
         if fit.sse_m2 < lower[k] * (1 - 1e-9):
             log.warning("structure %s: fit %.6g below its bound %.6g", s.label(names), fit.sse_m2, lower[k])
         settled[k] = DesignScore(s, s.label(names), "fitted", float(lower[k]), fit,
