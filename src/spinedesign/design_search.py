@@ -121,12 +121,13 @@ class DesignScore:
 
     structure: Structure
     label: str
-    status: str  # "fitted", "bounded out" or "infeasible"
+    status: str  # "fitted", "bounded out", "screened out" or "infeasible"
     bound_m2: float  # lower bound on its SSE
     fit: DesignFit | None = None
     subject_mse_m2: dict[str, float] = field(default_factory=dict)
     tied_with: tuple[str, ...] = ()
     verification: Verification | None = None
+    key_m2: float = float("nan")  # what the search ranks by (see search_key)
 
     @property
     def n_joints(self) -> int:
@@ -135,15 +136,6 @@ class DesignScore:
     @property
     def sse_m2(self) -> float:
         return self.fit.sse_m2 if self.fit is not None else float("nan")
-
-    @property
-    def key_m2(self) -> float:
-        """What the search ranks by, as an SSE (m^2): the SSE, or for the
-        worst-trial objective the worst trial's mean square times every
-        sample (never below the SSE, so the SSE bounds still bound it)."""
-        if self.fit is None:
-            return float("nan")
-        return search_key(self.fit)
 
 
 @dataclass(frozen=True)
@@ -339,16 +331,20 @@ def _search_count(structures: list[Structure], data: FitData, subject_of_frame, 
         fit = fit_design(s, data, rest, options.design, starts=(start,), rate_hz=rate_hz)
         if fit.sse_m2 < lower[k] * (1 - 1e-9):
             log.warning("structure %s: fit %.6g below its bound %.6g", s.label(names), fit.sse_m2, lower[k])
+        key = search_key(fit, options.design)
         settled[k] = DesignScore(s, s.label(names), "fitted", float(lower[k]), fit,
-                                 subject_errors(fit, data, subject_of_frame, subjects))
-        incumbent = min(incumbent, search_key(fit))
+                                 subject_errors(fit, data, subject_of_frame, subjects), key_m2=key)
+        incumbent = min(incumbent, key)
         if progress:
             progress(rank + 1)
     return [settled[k] for k in range(len(structures))]
 
 
-def search_key(fit: DesignFit) -> float:
-    if "trial weights" in fit.solver:
+def search_key(fit: DesignFit, options: DesignOptions) -> float:
+    """What the search ranks by, as an SSE (m^2): the SSE, or for the
+    worst-trial objective the worst trial's mean square times every sample
+    (never below the SSE, so the SSE bounds still bound it)."""
+    if options.objective == "worst_trial":
         return fit.objective * fit.n_samples
     return fit.sse_m2
 
@@ -438,6 +434,6 @@ def verify_score(score: DesignScore, data: FitData, subject_of_frame, subjects, 
     ver = Verification(len(fits), sses[k], score.fit.sse_m2, sses)
     if fits[k].objective < score.fit.objective * (1 - 1e-9):
         log.warning("structure %s: a restart lowered the error by %.3g %%", score.label, 100 * ver.gap)
-        return replace(score, fit=fits[k], verification=ver,
+        return replace(score, fit=fits[k], verification=ver, key_m2=search_key(fits[k], opts),
                        subject_mse_m2=subject_errors(fits[k], data, subject_of_frame, subjects))
     return replace(score, verification=ver)
