@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from spinedesign.hardware import default_catalog_path
+
 from spinedesign.cli import main
 from spinedesign.io import write_trc
 from spinedesign.synthetic.planted import planted_chain
@@ -91,7 +93,7 @@ def test_default_study_runs_and_respects_its_constraints(tmp_path, capsys):
     assert d["centres_mm"][0] == [0.0, 0.0] or d["joints"][0] != "SACR"
     assert d["subject_correlation"]["pearson"] > 0.9
     links = pd.read_csv(out / "links.csv")
-    assert list(links.columns) == ["link", "kind", "from", "to", "length_mm", "markers"]
+    assert list(links.columns) == ["link", "kind", "from", "to", "length_mm", "cut_length_mm", "markers"]
     table = pd.read_csv(out / "structures.csv")
     assert {"n_joints", "joints", "rms_mm", "mse_m2", "max_mm", "feasible"} <= set(table.columns)
     assert math.isclose(table.rms_mm.min(), table[table.n_joints == 3].rms_mm.min())
@@ -106,8 +108,11 @@ def test_same_input_gives_the_same_output(planted_files, tmp_path, capsys):
         code, _, err = run(["optimize", "--mode", "paper", *files[:2], "--markers", markers, "--max-joints", "2", "--out", out], capsys)
         assert code == 0, err
         outs.append(out)
-    for name in ("structures.csv", "links.csv"):
-        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes()
+    for name in ("structures.csv", "links.csv", "spec.md", "spec.html", "bom.csv", "bom.xlsx", "robot.urdf",
+                 "robot.xml", "robot.osim", "spec_robot.png"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    for f in sorted((outs[0] / "trajectories").iterdir()):
+        assert f.read_bytes() == (outs[1] / "trajectories" / f.name).read_bytes()
     a, b = (json.loads((o / "design.json").read_text()) for o in outs)
     for key in ("joints", "rms_mm", "centres_mm", "range_needed_deg", "best"):
         assert a[key] == b[key]
@@ -249,8 +254,15 @@ def test_millard_problem_runs(tmp_path, capsys):
         pytest.skip("shared Millard data absent")
     problem = Path(__file__).resolve().parents[1] / "problems" / "millard_stoop.toml"
     out = tmp_path / "millard"
-    code, stdout, err = run(["optimize", "--mode", "paper", problem, "--out", out], capsys)
+    # A stoop lift flexes far past what the prototype's lever actuators reach: refused, then written flagged.
+    code, _, err = run(["optimize", "--mode", "paper", problem, "--out", out], capsys)
+    assert code == 2 and "joint J1" in err and "--allow-shortfall" in err
+    assert not out.exists() or not any(out.iterdir())
+    code, stdout, err = run(["optimize", "--mode", "paper", problem, "--out", out, "--allow-shortfall"], capsys)
     assert code == 0, err
+    assert "warning" in err and "beyond" in err
+    assert "NOT BUILDABLE" in (out / "spec.md").read_text()
+    assert not pd.read_csv(out / "bom.csv").meets_needs.all()
     d = json.loads((out / "design.json").read_text())
     frame = d["plane"]["frames"]["study"]
     assert frame["up"] == [0.0, 0.0, 1.0]  # Vicon: Z up
@@ -263,9 +275,23 @@ def test_bandai_bows_run(tmp_path, capsys):
         pytest.skip("shared Bandai data absent")
     files = sorted(BANDAI.glob("dataset-1_bow_*_001.bvh"))[:4]
     out = tmp_path / "bandai"
-    code, _, err = run(["optimize", "--mode", "paper", *files, "--markers", "Hips,Spine,Chest,Neck,Head", "--base", "follow",
-                        "--max-joints", "3", "--min-link", "50", "--joint-range=-30,60", "--out", out], capsys)
+    args = ["optimize", "--mode", "paper", *files, "--markers", "Hips,Spine,Chest,Neck,Head", "--base", "follow",
+            "--max-joints", "3", "--min-link", "50", "--joint-range=-30,60", "--out", out]
+    # Deep bows need more torque and stroke than the shipped prototype parts give ...
+    code, _, err = run(args, capsys)
+    assert code == 2 and "torque" in err and "--catalog" in err
+    # ... so a user catalogue adds larger cylinders, guides and dampers.
+    catalog = tmp_path / "big.csv"
+    rows = ["cylinder,CYL-{b}x{s},bore {b} stroke {s},{m},{c},,,,{b},{r},{s},1000,1.0,,,".format(
+                b=b, r=r, s=st, m=0.3 + 0.004 * st, c=60 + st / 5) for b, r in ((32, 12), (40, 16)) for st in (100, 125, 150)]
+    rows += [f"{kind},{kind.upper()}-{t},{kind} {t} mm,0.1,30,,,,,,,,,,{t},{'40' if kind == 'damper' else ''}"
+             for kind in ("guide", "damper") for t in (125, 150)]
+    text = default_catalog_path().read_text().rstrip("\n") + "\n" + "\n".join(rows) + "\n"
+    catalog.write_text(text)
+    code, stdout, err = run([*args, "--catalog", catalog], capsys)
     assert code == 0, err
+    bom = pd.read_csv(out / "bom.csv")
+    assert bom.meets_needs.all() and bom.part.str.match(r"CYL-(32|40)x").any()
     d = json.loads((out / "design.json").read_text())
     assert d["best"]["3"]["rms_mm"] < d["best"]["1"]["rms_mm"]
     for frame in d["plane"]["frames"].values():

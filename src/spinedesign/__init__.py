@@ -1,3 +1,3 @@
 """spinedesign: design simple robotic spines for androids from human motion capture."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -13,13 +13,16 @@ from .chain import Structure
 from .design import Design, check_design, make_design, make_free_design
 from .design_fit import DesignOptions, fit_design
 from .design_search import DesignSearchOptions, DesignSearchResult, search_designs
-from .errors import OutputError, ProblemError
+from .errors import OutputError, ProblemError, SizingError
+from .export import EXPORT_KINDS, check_export_targets, export_names, write_exports
+from .hardware import Catalog, Sizing, load_catalog, size_robot
 from .fit import SolverOptions
 from .io import read_trial, summarize
 from .markers import parse_markers, spine_length, spine_positions
 from .plane import PlaneOptions, estimate_frame, planarity
 from .problem import ProblemSpec, Study, load_study, problem_from_dict, read_problem
-from .report import check_output_dir, write_outputs
+from .report import check_output_dir, design_dict, write_outputs
+from .robot import RobotDesign, design_from_dict, load_design
 from .search import SearchOptions, SearchResult, search_structures
 
 log = logging.getLogger(__name__)
@@ -54,6 +57,7 @@ class Overrides:
     joints: str | None = None
     verify: bool | None = None
     per_subject: bool | None = None
+    catalog: str | None = None
 
 
 def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
@@ -111,6 +115,9 @@ def _apply(raw: dict, o: Overrides) -> dict:
     for section, key, value in copies:
         if value is not None:
             raw[section][key] = value
+    if o.catalog is not None:
+        raw.setdefault("hardware", {})
+        raw["hardware"] = dict(raw["hardware"] or {}, catalog=str(Path(o.catalog).resolve()))
     return raw
 
 
@@ -128,6 +135,7 @@ class OptimizeOutcome:
     design: Design
     out: Path
     written: tuple[Path, ...]
+    sizing: Sizing | None = None
 
 
 def design_options(study: Study) -> DesignSearchOptions:
@@ -160,35 +168,61 @@ def parse_joints(text: str, names: tuple[str, ...]) -> Structure:
 
 
 def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
-             progress: Callable[[int, int], None] | None = None) -> OptimizeOutcome:
+             progress: Callable[[int, int], None] | None = None,
+             allow_shortfall: bool = False) -> OptimizeOutcome:
     """Load the study, search the structures (or fit the one given), dimension
-    the design, check it against its constraints and write the outputs
-    (default ``results/<study>/``)."""
+    the design, check it against its constraints, size its actuators and
+    write every output, the manufacturing ones included (default
+    ``results/<study>/``)."""
     out = Path(out) if out is not None else Path("results") / spec.name
     check_output_dir(out, force)
+    check_export_targets(out, export_names(["all"]), force)
+    catalog = load_catalog(spec.resolve(spec.hardware.catalog) if spec.hardware.catalog else None)
     study = load_study(spec)
+    finish = _Finisher(catalog, allow_shortfall)
     if spec.search.mode == "design":
-        return _optimize_design(study, out, force, progress)
+        return _optimize_design(study, out, force, progress, finish)
     if spec.search.joints or spec.search.verify or spec.search.per_subject:
         raise ProblemError("--joints, --verify and --per-subject need --mode design")
     options = search_options(study)
     result = search_structures(study.groups(), study.marker_names, options, progress)
     design = make_design(result.chosen, study.marker_names, result.reference,
                          (options.joint_lo_rad, options.joint_hi_rad), options.min_link_m)
-    return _checked_outputs(study, result, design, out, force)
+    return finish(study, result, design, out, force)
 
 
-def _checked_outputs(study: Study, result, design: Design, out: Path, force: bool) -> OptimizeOutcome:
-    """Check the design against its constraints, then write every output."""
-    check_design(design)
-    try:
-        written = write_outputs(out, study, result, design, force)
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
-    return OptimizeOutcome(study, result, design, out, tuple(written))
+def sized(robot: RobotDesign, catalog: Catalog, allow_shortfall: bool) -> Sizing:
+    """Size the robot's actuators; SizingError on a shortfall unless allowed
+    (then the outputs carry the flags)."""
+    sizing = size_robot(robot, catalog)
+    if not sizing.ok and not allow_shortfall:
+        more = f" (and {len(sizing.shortfalls) - 1} more)" if len(sizing.shortfalls) > 1 else ""
+        raise SizingError(f"{sizing.shortfalls[0]}{more}; use a --catalog with stronger parts, lighten the "
+                          "payload, or --allow-shortfall to write the outputs flagged")
+    return sizing
 
 
-def _optimize_design(study: Study, out: Path, force: bool, progress) -> OptimizeOutcome:
+@dataclass(frozen=True)
+class _Finisher:
+    """Check, size and write a fitted design: the last step of optimize."""
+
+    catalog: Catalog
+    allow_shortfall: bool
+
+    def __call__(self, study: Study, result, design: Design, out: Path, force: bool) -> OptimizeOutcome:
+        check_design(design)
+        record = design_dict(study, result, design)
+        robot = design_from_dict(record, where="the fitted design")
+        sizing = sized(robot, self.catalog, self.allow_shortfall)
+        try:
+            written = write_outputs(out, study, result, design, force, record)
+            written += write_exports(robot, sizing, ["all"], out, force)
+        except OSError as exc:
+            raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+        return OptimizeOutcome(study, result, design, out, tuple(written), sizing)
+
+
+def _optimize_design(study: Study, out: Path, force: bool, progress, finish: _Finisher) -> OptimizeOutcome:
     options = design_options(study)
     data, owner = study.pooled()
     rest = study.reference
@@ -199,7 +233,7 @@ def _optimize_design(study: Study, out: Path, force: bool, progress) -> Optimize
     if study.spec.search.per_subject and len(study.subjects) > 1:
         result = with_subject_designs(result, study, options, rate)
     design = make_free_design(result.chosen, study.marker_names, rest, options.design, rate, data.trial_of_frame)
-    return _checked_outputs(study, result, design, out, force)
+    return finish(study, result, design, out, force)
 
 
 def with_subject_designs(result: DesignSearchResult, study: Study, options: DesignSearchOptions,
@@ -211,6 +245,32 @@ def with_subject_designs(result: DesignSearchResult, study: Study, options: Desi
     for g in study.groups():
         fits[g.name] = fit_design(result.chosen.structure, g.data, g.reference, options.design, rate_hz=rate)
     return _replace(result, per_subject=fits)
+
+
+@dataclass(frozen=True)
+class ExportOutcome:
+    robot: RobotDesign
+    sizing: Sizing
+    out: Path
+    written: tuple[Path, ...]
+
+
+def export(kind: str, design_path: Path, out: Path | None = None, force: bool = False,
+           catalog: Path | None = None, allow_shortfall: bool = False) -> ExportOutcome:
+    """Write one kind of output (or ``all``) from a saved design.json, without
+    refitting. ``out`` defaults to the design file's folder."""
+    if kind not in EXPORT_KINDS:
+        raise ProblemError(f"export kind {kind!r}: expected one of {', '.join(EXPORT_KINDS)}")
+    robot = load_design(design_path)
+    out = Path(out) if out is not None else Path(design_path).parent
+    check_export_targets(out, export_names([kind]), force)
+    cat = load_catalog(catalog if catalog is not None else robot.hardware.catalog)
+    sizing = sized(robot, cat, allow_shortfall)
+    try:
+        written = write_exports(robot, sizing, [kind], out, force)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    return ExportOutcome(robot, sizing, out, tuple(written))
 
 
 def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", forward: str = "auto",

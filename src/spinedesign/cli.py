@@ -83,22 +83,27 @@ def optimize(
                                                             "or follow (moves with the bottom marker)."),
     plane_per: Optional[str] = typer.Option(None, "--plane-per", help="Estimate the sagittal plane per subject, "
                                                                       "trial or study [subject; trial for files]."),
+    catalog: Optional[Path] = typer.Option(None, "--catalog", help="Parts catalogue CSV for the actuator sizing "
+                                                                   "and the BOM [the shipped one]."),
+    allow_shortfall: bool = typer.Option(False, "--allow-shortfall", help="Write the outputs even if no catalogue "
+                                                                         "part meets a joint's needs (flagged)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder [results/<study>/]."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """Find how many joints the spine needs and where to put them."""
+    """Find how many joints the spine needs and where to put them; write the
+    design, its spec sheet, BOM, robot models and trajectories."""
     _setup_logging(verbose)
     overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
                               joint_range_deg=_joint_range(joint_range), reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
                               tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
                               smooth=smooth, objective=objective, joints=joints, verify=verify,
-                              per_subject=per_subject)
+                              per_subject=per_subject, catalog=str(catalog) if catalog is not None else None)
     spec = api.build_problem(list(inputs or []), overrides)
     bar = _LazyBar()
     try:
-        outcome = api.optimize(spec, out, force, progress=bar.update)
+        outcome = api.optimize(spec, out, force, progress=bar.update, allow_shortfall=allow_shortfall)
     finally:
         bar.close()
     _print_summary(outcome)
@@ -148,7 +153,39 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
     links = ", ".join(f"{link.start}-{link.end} {link.length_m * 1000:.0f} mm" for link in d.links)
     out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{d.label}[/], RMS {d.rms_m * 1000:.3f} mm; "
                       f"links {links}")
+    if o.sizing is not None:
+        _print_sizing(o.sizing)
     out_console.print(f"wrote {len(o.written)} files to {o.out}/")
+
+
+def _print_sizing(sizing) -> None:
+    table = Table(title="actuators (bore / lever / stroke)", title_justify="left")
+    for col in ("joint", "cylinder", "lever_mm", "stroke_mm", "needs_met"):
+        table.add_column(col)
+    for s in sizing.joints:
+        table.add_row(f"{s.joint} ({s.site})", s.cylinder.part, f"{s.lever.lever_arm_mm:g}",
+                      f"{s.stroke_needed_m * 1000:.1f} of {s.cylinder.stroke_mm:g}", "yes" if s.ok else "NO")
+    out_console.print(table)
+    for text in sizing.shortfalls:
+        err_console.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
+
+
+@app.command()
+def export(
+    kind: str = typer.Argument(..., help="spec, bom, links, urdf, mjcf, osim, trajectories or all."),
+    design: Path = typer.Argument(..., help="A design.json written by spinedesign optimize."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder [the design file's folder]."),
+    catalog: Optional[Path] = typer.Option(None, "--catalog", help="Parts catalogue CSV [the design's, else "
+                                                                   "the shipped one]."),
+    allow_shortfall: bool = typer.Option(False, "--allow-shortfall", help="Write even if no catalogue part meets "
+                                                                         "a joint's needs (flagged)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+) -> None:
+    """Write manufacturing outputs from a saved design, without refitting."""
+    _setup_logging(False)
+    o = api.export(kind, design, out, force, catalog, allow_shortfall)
+    _print_sizing(o.sizing)
+    out_console.print(f"wrote {len(o.written)} outputs to {o.out}/: {', '.join(p.name for p in o.written)}")
 
 
 @app.command()

@@ -30,5 +30,10 @@ class OutputError(SpineDesignError):
     """An output cannot be written (exists without --force, not writable)."""
 
 
+class SizingError(SpineDesignError):
+    """No catalogue part meets a joint's stroke, force or speed (the design
+    cannot be built as asked)."""
+
+
 class SolverError(Exception):
     """A numerical solver failed. This is a bug or an ill-posed fit, not bad input."""

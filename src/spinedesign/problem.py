@@ -102,6 +102,21 @@ class SearchSpec(_Strict):
     per_subject: bool = False
 
 
+class HardwareSpec(_Strict):
+    """The prototype's hardware settings (Sec. IV): supply pressure, safety
+    factor, payload carried by the spine, and how much of each link the joint
+    modules take. Masses in kg, lengths in mm."""
+
+    pressure_mpa: float = Field(default=0.5, gt=0)
+    safety_factor: float = Field(default=2.0, ge=1)
+    head_kg: float = Field(default=1.0, ge=0)
+    head_offset_mm: float = Field(default=120.0, ge=0)
+    arms_kg: float = Field(default=1.0, ge=0)
+    skin_kg_per_m: float = Field(default=0.5, ge=0)
+    module_allowance_mm: float = Field(default=20.0, ge=0)
+    catalog: str | None = None
+
+
 class ProblemSpec(_Strict):
     """A study as written in a problem file (lengths in mm, angles in degrees)."""
 
@@ -112,6 +127,7 @@ class ProblemSpec(_Strict):
     reference: ReferenceSpec = ReferenceSpec()
     constraints: ConstraintSpec = ConstraintSpec()
     search: SearchSpec = SearchSpec()
+    hardware: HardwareSpec = HardwareSpec()
     base_dir: str = "."
 
     def resolve(self, path: str) -> Path:

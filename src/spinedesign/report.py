@@ -24,14 +24,14 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import __version__  # noqa: E402
-from .chain import forward, joint_positions  # noqa: E402
+from .chain import Chain, forward, joint_positions  # noqa: E402
 from .design import Design  # noqa: E402
 from .errors import OutputError  # noqa: E402
 from .problem import Study  # noqa: E402
 from .design_search import DesignSearchResult  # noqa: E402
 
 
-OUTPUT_FILES = ("structures.csv", "design.json", "links.csv", "error_vs_joints.png", "postures.png")
+OUTPUT_FILES = ("structures.csv", "design.json", "error_vs_joints.png", "postures.png")
 
 
 def check_output_dir(out: Path, force: bool) -> None:
@@ -108,9 +108,14 @@ def links_table(design: Design) -> pd.DataFrame:
     } for link in design.links])
 
 
+#: Version of the design.json layout; readers refuse other versions.
+DESIGN_FORMAT_VERSION = 2
+
+
 def _common(study: Study, design: Design) -> dict:
     deg = np.rad2deg
     return {
+        "format_version": DESIGN_FORMAT_VERSION,
         "study": study.name,
         "joints": [j.name for j in design.joints],
         "n_joints": len(design.joints),
@@ -168,10 +173,49 @@ def _design_mode_dict(study: Study, result: DesignSearchResult, design: Design) 
         "planarity": study.planarity.rows(),
         "rest_mm": np.round(result.rest * 1000, 3).tolist(),
         "markers": list(study.marker_names),
+        **_robot_block(study, fit.chain, result.rest[0], _design_trial_q(study, fit.q)),
         "problem": study.spec.model_dump(mode="json"),
         "versions": _versions(),
     })
     return out
+
+
+def _robot_block(study: Study, chain, origin: np.ndarray, trial_q: list[np.ndarray]) -> dict:
+    """What the exports need without the recordings: the robot's geometry
+    (joint centres and virtual markers in the rest posture, relative to the
+    base marker), the fitted angles of every trial, the data's provenance and
+    the hardware settings."""
+    motion = []
+    for t, q in zip(study.trials, trial_q):
+        motion.append({"trial": t.name, "subject": t.subject, "motion": t.motion, "rate_hz": float(t.trial.rate_hz),
+                       "n_frames": int(len(q)), "angles_deg": np.round(np.rad2deg(q), 6).tolist()})
+    hardware = study.spec.hardware.model_dump(mode="json")
+    if hardware.get("catalog"):
+        hardware["catalog"] = str(study.spec.resolve(hardware["catalog"]).resolve())
+    return {
+        "origin_mm": np.round(origin * 1000, 6).tolist(),
+        "robot": {"centres_mm": np.round((chain.centres - origin) * 1000, 6).tolist(),
+                  "markers_mm": np.round((chain.shape - origin) * 1000, 6).tolist(),
+                  "starts": list(chain.structure.starts)},
+        "motion": motion,
+        "data": [{"trial": t.name, "subject": t.subject, "file": str(t.path), "format": t.trial.meta.get("format"),
+                  "sha256": _sha256(t.path), "n_frames": int(len(t.xy)), "rate_hz": float(t.trial.rate_hz),
+                  "missing_pct": round(100 * float(np.isnan(t.xy).any(axis=-1).mean()), 3)}
+                 for t in study.trials],
+        "hardware": hardware,
+    }
+
+
+def _sha256(path: Path) -> str | None:
+    import hashlib
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _trial_angles(study: Study, q: np.ndarray, trial_of_frame: np.ndarray, names: tuple[str, ...]) -> dict:
+    return {name: q[trial_of_frame == k] for k, name in enumerate(names)}
 
 
 def _verification(v) -> dict | None:
@@ -208,9 +252,27 @@ def design_dict(study: Study, result, design: Design) -> dict:
         "reference_mm": np.round(result.reference * 1000, 3).tolist(),
         "subject_reference_mm": {k: np.round(v * 1000, 3).tolist() for k, v in study.references.items()},
         "markers": list(study.marker_names),
+        **_robot_block(study, Chain.paper(design.score.structure, result.reference), result.reference[0],
+                       _paper_trial_q(study, design.score.fit)),
         "problem": study.spec.model_dump(mode="json"),
         "versions": _versions(),
     }
+
+
+def _design_trial_q(study: Study, q: np.ndarray) -> list[np.ndarray]:
+    """The pooled fit's angles split into the study's trials (study order)."""
+    data, _ = study.pooled()
+    by_name = _trial_angles(study, q, data.trial_of_frame, data.trial_names)
+    return [by_name[t.name] for t in study.trials]
+
+
+def _paper_trial_q(study: Study, fit) -> list[np.ndarray]:
+    """Paper mode fits each subject on its own posture; its angles drive the
+    robot, whose links copy the subjects' mean posture."""
+    by_name = {}
+    for group, part in zip(study.groups(), fit.parts):
+        by_name.update(_trial_angles(study, part.q, group.data.trial_of_frame, group.data.trial_names))
+    return [by_name[t.name] for t in study.trials]
 
 
 def _versions() -> dict:
@@ -328,15 +390,17 @@ def plot_postures(study: Study, result, path: Path) -> None:
     plt.close(fig)
 
 
-def write_outputs(out: Path, study: Study, result, design: Design, force: bool) -> list[Path]:
-    """Write every output into ``out``; returns the paths written."""
+def write_outputs(out: Path, study: Study, result, design: Design, force: bool,
+                  record: dict | None = None) -> list[Path]:
+    """Write the fit's outputs into ``out`` (``record``: the design.json
+    content, if made already); returns the paths written."""
     check_output_dir(out, force)
     out.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=".spinedesign-", dir=out))
     try:
         structures_table(result).to_csv(scratch / "structures.csv", index=False, float_format="%.6g")
-        links_table(design).to_csv(scratch / "links.csv", index=False)
-        (scratch / "design.json").write_text(json.dumps(design_dict(study, result, design), indent=2) + "\n")
+        record = record if record is not None else design_dict(study, result, design)
+        (scratch / "design.json").write_text(json.dumps(record, indent=2) + "\n")
         plot_error_vs_joints(result, scratch / "error_vs_joints.png")
         plot_postures(study, result, scratch / "postures.png")
         written = []

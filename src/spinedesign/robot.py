@@ -1,0 +1,274 @@
+"""The designed robot as the exports see it, read back from ``design.json``.
+
+``spinedesign optimize`` writes ``design.json``; every manufacturing output
+(spec sheet, BOM, URDF, MJCF, OpenSim model, trajectories) is made from the
+:class:`RobotDesign` read from it, so an export from a saved design and the
+outputs of the run that made it are the same files.
+
+The robot's frame is the study's sagittal frame moved to the base marker's
+rest position: x forward, y up, metres. Angles are radians, flexion positive,
+zero at the rest posture.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .chain import Chain, Structure, forward, joint_positions
+from .errors import DataError
+from .problem import HardwareSpec
+
+#: The design.json layout these readers understand (see report.DESIGN_FORMAT_VERSION).
+FORMAT_VERSION = 2
+
+#: Slack for values that design.json rounds (angles to 1e-6 deg, lengths to 0.01 mm).
+_ANGLE_TOL_DEG = 1e-4
+_LENGTH_TOL_MM = 0.02
+
+
+class _Loose(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+class _RobotBlock(_Loose):
+    centres_mm: list[tuple[float, float]] = Field(min_length=1)
+    markers_mm: list[tuple[float, float]] = Field(min_length=2)
+    starts: list[int] = Field(min_length=1)
+
+
+class _MotionBlock(_Loose):
+    trial: str
+    subject: str
+    motion: str | None = None
+    rate_hz: float = Field(gt=0)
+    n_frames: int = Field(ge=1)
+    angles_deg: list[list[float]]
+
+
+class _ConstraintsBlock(_Loose):
+    min_link_mm: float = Field(ge=0)
+
+
+class _ProblemBlock(_Loose):
+    constraints: _ConstraintsBlock
+
+
+class _DesignFile(_Loose):
+    format_version: int
+    study: str
+    mode: str
+    markers: list[str] = Field(min_length=2)
+    joints: list[str] = Field(min_length=1)
+    rms_mm: float = Field(ge=0)
+    link_lengths_mm: list[float]
+    range_needed_deg: list[tuple[float, float]]
+    range_allowed_deg: list[tuple[float, float]]
+    origin_mm: tuple[float, float]
+    robot: _RobotBlock
+    motion: list[_MotionBlock] = Field(min_length=1)
+    problem: _ProblemBlock
+    hardware: HardwareSpec = HardwareSpec()
+
+
+@dataclass(frozen=True)
+class TrialMotion:
+    """The fitted joint angles of one trial: ``q`` (n_frames, n_joints), rad."""
+
+    trial: str
+    subject: str
+    motion: str | None
+    rate_hz: float
+    q: np.ndarray
+
+    @property
+    def time_s(self) -> np.ndarray:
+        return np.arange(len(self.q)) / self.rate_hz
+
+    @property
+    def speed_rad_s(self) -> np.ndarray:
+        """Joint speeds by central differences, (n_frames, n_joints), rad/s."""
+        if len(self.q) < 2:
+            return np.zeros_like(self.q)
+        return np.gradient(self.q, 1.0 / self.rate_hz, axis=0)
+
+
+@dataclass(frozen=True)
+class RobotDesign:
+    """A checked design: geometry in metres, angles in radians.
+
+    ``centres`` are the joint axes and ``markers`` the virtual markers, both
+    in the rest posture, relative to the base marker. ``allowed_rad`` and
+    ``needed_rad`` are each joint's permitted and fitted ranges. ``record``
+    keeps the whole design.json for the spec sheet.
+    """
+
+    study: str
+    mode: str
+    marker_names: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    structure: Structure
+    centres: np.ndarray
+    markers: np.ndarray
+    origin: np.ndarray
+    allowed_rad: np.ndarray
+    needed_rad: np.ndarray
+    min_link_m: float
+    rms_m: float
+    motions: tuple[TrialMotion, ...]
+    hardware: HardwareSpec
+    record: dict
+
+    @property
+    def n_joints(self) -> int:
+        return self.structure.n_joints
+
+    @cached_property
+    def chain(self) -> Chain:
+        return Chain(self.structure, self.centres, self.markers)
+
+    @cached_property
+    def link_ends(self) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+        """Each link from the base up: (start name, end name, start point,
+        end point) in the rest posture, metres. The base runs from the base
+        marker to the first joint, the top link from the last joint to the
+        top marker."""
+        n = self.n_joints
+        names = ["base"] + [f"J{a + 1}" for a in range(n)]
+        out = []
+        for a in range(n + 1):
+            start = self.marker_names[0] if a == 0 else names[a]
+            end = names[a + 1] if a < n else self.marker_names[-1]
+            p0 = np.zeros(2) if a == 0 else self.centres[a - 1]
+            p1 = self.centres[a] if a < n else self.markers[-1]
+            out.append((start, end, p0, p1))
+        return out
+
+    @property
+    def link_lengths_m(self) -> np.ndarray:
+        """Lengths of every link, base and top included, (n_joints + 1,), m."""
+        return np.array([float(np.linalg.norm(p1 - p0)) for _, _, p0, p1 in self.link_ends])
+
+    def all_q(self) -> np.ndarray:
+        """Every fitted frame of every trial, (n_frames, n_joints), rad."""
+        return np.concatenate([m.q for m in self.motions], axis=0)
+
+    def marker_positions(self, q: np.ndarray) -> np.ndarray:
+        """Virtual markers for angles ``q`` (T, n): (T, M, 2), m."""
+        return forward(self.chain, q)
+
+    def joint_positions(self, q: np.ndarray) -> np.ndarray:
+        """Joint axes for angles ``q`` (T, n): (T, n, 2), m."""
+        return joint_positions(self.chain, q)
+
+
+def load_design(path: str | Path) -> RobotDesign:
+    """Read and check a design.json. Raises DataError with one line naming
+    the file and what is wrong (an older layout, a hand edit that broke it)."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: no such design file")
+    try:
+        raw = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{p}: not valid JSON ({exc})") from None
+    return design_from_dict(raw, where=str(p))
+
+
+def design_from_dict(raw: dict, where: str = "design") -> RobotDesign:
+    """Check a design dict (as written to design.json) and build the robot."""
+    if not isinstance(raw, dict):
+        raise DataError(f"{where}: expected a JSON object")
+    version = raw.get("format_version")
+    if version != FORMAT_VERSION:
+        said = "no format_version" if version is None else f"format_version {version!r}"
+        raise DataError(f"{where}: {said}, this spinedesign reads format_version {FORMAT_VERSION} "
+                        "(made by an older version?); rerun spinedesign optimize")
+    try:
+        d = _DesignFile.model_validate(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(x) for x in err["loc"]) or "(top level)"
+        raise DataError(f"{where}: {key}: {err['msg']}") from None
+    robot = _build(d, raw, where)
+    _check(robot, d, where)
+    return robot
+
+
+def _build(d: _DesignFile, raw: dict, where: str) -> RobotDesign:
+    names = tuple(d.markers)
+    centres = np.asarray(d.robot.centres_mm, float) / 1000
+    markers = np.asarray(d.robot.markers_mm, float) / 1000
+    for m in d.motion:
+        if len(m.angles_deg) != m.n_frames:
+            raise DataError(f"{where}: motion {m.trial!r}: {len(m.angles_deg)} rows of angles_deg for "
+                            f"n_frames {m.n_frames}")
+        if len({len(row) for row in m.angles_deg}) > 1:
+            raise DataError(f"{where}: motion {m.trial!r}: angles_deg rows differ in length")
+    motions = tuple(TrialMotion(m.trial, m.subject, m.motion, m.rate_hz,
+                                np.deg2rad(np.asarray(m.angles_deg, float).reshape(len(m.angles_deg), -1)))
+                    for m in d.motion)
+    try:
+        structure = Structure(len(names), tuple(d.robot.starts))
+    except ValueError as exc:
+        raise DataError(f"{where}: robot.starts: {exc}") from None
+    return RobotDesign(
+        study=d.study, mode=d.mode, marker_names=names, joint_names=tuple(d.joints), structure=structure,
+        centres=centres, markers=markers, origin=np.asarray(d.origin_mm, float) / 1000,
+        allowed_rad=np.deg2rad(np.asarray(d.range_allowed_deg, float)),
+        needed_rad=np.deg2rad(np.asarray(d.range_needed_deg, float)),
+        min_link_m=d.problem.constraints.min_link_mm / 1000, rms_m=d.rms_mm / 1000, motions=motions,
+        hardware=d.hardware, record=raw)
+
+
+def _check(r: RobotDesign, d: _DesignFile, where: str) -> None:
+    """Every field agrees with every other: counts, names, lengths, ranges."""
+    n, m = r.n_joints, len(r.marker_names)
+
+    def bad(text: str) -> DataError:
+        return DataError(f"{where}: {text}")
+
+    if r.markers.shape != (m, 2):
+        raise bad(f"robot.markers_mm has {len(r.markers)} points for {m} markers")
+    for key, count in (("joints", len(r.joint_names)), ("robot.centres_mm", len(r.centres)),
+                       ("range_allowed_deg", len(r.allowed_rad)), ("range_needed_deg", len(r.needed_rad))):
+        if count != n:
+            raise bad(f"{key} has {count} entries for {n} joints (robot.starts)")
+    for a, g in enumerate(r.structure.starts):
+        if r.joint_names[a] != r.marker_names[g - 1]:
+            raise bad(f"joints[{a}] is {r.joint_names[a]!r} but robot.starts puts joint {a + 1} above "
+                      f"marker {r.marker_names[g - 1]!r}")
+    if not (np.isfinite(r.centres).all() and np.isfinite(r.markers).all()):
+        raise bad("robot geometry has non-finite values")
+    lengths_mm = r.link_lengths_m[1:-1] * 1000
+    if len(d.link_lengths_mm) != len(lengths_mm):
+        raise bad(f"link_lengths_mm has {len(d.link_lengths_mm)} entries for {len(lengths_mm)} links")
+    for k, (stated, actual) in enumerate(zip(d.link_lengths_mm, lengths_mm)):
+        if abs(stated - actual) > _LENGTH_TOL_MM:
+            raise bad(f"link_lengths_mm[{k}] = {stated} mm but the joint centres are {actual:.2f} mm apart")
+        if actual < r.min_link_m * 1000 - _LENGTH_TOL_MM:
+            raise bad(f"link J{k + 1}-J{k + 2} is {actual:.2f} mm, shorter than the minimum "
+                      f"{r.min_link_m * 1000:g} mm")
+    lo, hi = np.rad2deg(r.allowed_rad).T
+    for a in range(n):
+        if not lo[a] < hi[a]:
+            raise bad(f"range_allowed_deg[{a}] is empty: {lo[a]:g}..{hi[a]:g}")
+    tol = _ANGLE_TOL_DEG
+    for mo in r.motions:
+        if mo.q.shape != (len(mo.q), n) or len(mo.q) == 0:
+            raise bad(f"motion {mo.trial!r}: angles_deg rows must have {n} angles each")
+        if not np.isfinite(mo.q).all():
+            raise bad(f"motion {mo.trial!r}: angles are not all finite")
+        deg = np.rad2deg(mo.q)
+        for a in range(n):
+            if deg[:, a].min() < lo[a] - tol or deg[:, a].max() > hi[a] + tol:
+                raise bad(f"motion {mo.trial!r}, joint {r.joint_names[a]}: angles "
+                          f"{deg[:, a].min():.3f}..{deg[:, a].max():.3f} deg leave the allowed "
+                          f"{lo[a]:g}..{hi[a]:g} deg")
+    if len({mo.trial for mo in r.motions}) != len(r.motions):
+        raise bad("motion: trial names repeat")
