@@ -25,3 +25,14 @@ def planted() -> PlantedData:
 def planted_data(planted: PlantedData) -> FitData:
     """The planted chain's noisy markers as :class:`FitData`, one trial per motion."""
     return FitData(planted.xy, planted.trial_of_frame, planted.motions)
+
+
+@pytest.fixture(scope="session")
+def made(tmp_path_factory):
+    """The bundled study's 4-joint design (SACR+L4+L2+T6), fitted once, with
+    every output of ``spinedesign optimize``."""
+    from spinedesign.cli import main
+
+    out = tmp_path_factory.mktemp("made") / "design"
+    assert main(["optimize", "--joints", "SACR+L4+L2+T6", "--out", str(out)]) == 0
+    return out

@@ -5,6 +5,7 @@ spec sheet (checked in headless Chromium) and the export command."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -37,15 +38,6 @@ def one_line_error(code: int, err: str) -> str:
     assert code == 2 and len(lines) == 1 and lines[0].startswith("spinedesign: error:"), err
     assert "Traceback" not in err
     return lines[0]
-
-
-@pytest.fixture(scope="module")
-def made(tmp_path_factory) -> Path:
-    """The bundled study's 4-joint design, fitted once, with every output."""
-    out = tmp_path_factory.mktemp("made") / "design"
-    code = main(["optimize", "--joints", "SACR+L4+L2+T6", "--out", str(out)])
-    assert code == 0
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -420,9 +412,12 @@ def test_spec_html_is_self_contained(made):
     assert "<script" not in html and "http://" not in html and "https://" not in html
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)")
 def test_spec_html_renders_in_headless_chromium(made, tmp_path):
-    sync_api = pytest.importorskip("playwright.sync_api")
+    if CHROMIUM is None:
+        if os.environ.get("SPINEDESIGN_REQUIRE_BROWSER"):
+            pytest.fail("chromium is not installed but SPINEDESIGN_REQUIRE_BROWSER is set")
+        pytest.skip("Debian's chromium is not installed (.ci/run installs it)")
+    from playwright import sync_api
     requests = []
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[

@@ -94,7 +94,8 @@ def shared_limits(*arrays: np.ndarray, margin_mm: float = 30.0) -> Limits:
 
 
 def write_comparison(path: Path, measured: np.ndarray, robot: np.ndarray, joints: np.ndarray,
-                     rate_hz: float, fps: float = 30.0, title: str = "", dpi: int = 80) -> Path:
+                     rate_hz: float, fps: float = 30.0, title: str = "", dpi: int = 80,
+                     links: np.ndarray | None = None) -> Path:
     """Write the Fig. 9 line animation (GIF or MP4 by suffix) and return ``path``.
 
     Left panel "measured": ``measured`` markers (T, M, 2), metres, as a black
@@ -102,13 +103,15 @@ def write_comparison(path: Path, measured: np.ndarray, robot: np.ndarray, joints
     (T, M, 2) as a blue line and its joint centres ``joints`` (T, n, 2) as red
     open circles. Both panels share fixed axis limits (mm) with equal aspect.
     ``rate_hz`` (Hz) is the recording rate, ``fps`` the video frame rate; the
-    figure is 6.4 x 3.6 in at ``dpi``.
+    figure is 6.4 x 3.6 in at ``dpi``. ``links`` (T, K, 2), optional, is the
+    robot's link skeleton (base, joint centres, top), drawn as a grey line.
     """
     path = _animation_path(path)
     robot, joints, measured = _check_robot(robot, joints, measured)
+    links = _check_links(links, len(robot))
     frames = resample_frames(len(robot), rate_hz, fps)
-    limits = shared_limits(measured, robot, joints)
-    return _save_animation(path, _comparison_figure(measured, robot, joints, rate_hz, limits, title),
+    limits = shared_limits(measured, robot, joints, *(() if links is None else (links,)))
+    return _save_animation(path, _comparison_figure(measured, robot, joints, rate_hz, limits, title, links),
                            frames, fps, dpi)
 
 
@@ -132,7 +135,7 @@ def write_stimulus(path: Path, xy: np.ndarray, rate_hz: float, fps: float = 30.0
 
 def write_stroboscope(path: Path, robot: np.ndarray, joints: np.ndarray, rate_hz: float,
                       n_poses: int = 8, measured: np.ndarray | None = None,
-                      title: str = "", dpi: int = 110) -> Path:
+                      title: str = "", dpi: int = 110, links: np.ndarray | None = None) -> Path:
     """Write a stroboscopic PNG (the paper's Fig. 12) and return ``path``.
 
     ``n_poses`` robot postures (``robot`` (T, M, 2) virtual markers and
@@ -149,8 +152,9 @@ def write_stroboscope(path: Path, robot: np.ndarray, joints: np.ndarray, rate_hz
     if int(n_poses) < 1:
         raise ValueError(f"n_poses: must be >= 1, got {n_poses}")
     robot, joints, measured = _check_robot(robot, joints, measured, measured_optional=True)
+    links = _check_links(links, len(robot))
     poses = np.unique(np.rint(np.linspace(0, len(robot) - 1, int(n_poses))).astype(int))
-    fig = _stroboscope_figure(robot, joints, measured, poses, rate_hz, title)
+    fig = _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links)
     try:
         return _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
     finally:
@@ -158,6 +162,15 @@ def write_stroboscope(path: Path, robot: np.ndarray, joints: np.ndarray, rate_hz
 
 
 # --- validation -----------------------------------------------------------------
+
+
+def _check_links(links: np.ndarray | None, n_frames: int) -> np.ndarray | None:
+    if links is None:
+        return None
+    links = _as_xy("links", links)
+    if len(links) != n_frames:
+        raise ValueError(f"links: {len(links)} frames, robot has {n_frames}")
+    return links
 
 
 def _as_xy(name: str, a: np.ndarray, allow_empty: bool = False) -> np.ndarray:
@@ -223,7 +236,7 @@ def _set_view(ax, limits: Limits) -> None:
     ax.set_aspect("equal", adjustable="box")
 
 
-def _comparison_figure(measured, robot, joints, rate_hz, limits, title):
+def _comparison_figure(measured, robot, joints, rate_hz, limits, title, links=None):
     """The two-panel figure, its per-frame update function and the artists it moves."""
     fig, (left, right) = plt.subplots(1, 2, figsize=COMPARISON_SIZE_IN)
     for ax, name in ((left, "measured"), (right, "robot")):
@@ -235,17 +248,20 @@ def _comparison_figure(measured, robot, joints, rate_hz, limits, title):
     if title:
         fig.suptitle(title, fontsize=10)
     meas_line, = left.plot([], [], "-o", color="k", lw=1.5, ms=3)
+    link_line, = right.plot([], [], "-", color="0.55", lw=3.0, solid_capstyle="round")
     robot_line, = right.plot([], [], "-o", color="tab:blue", lw=2.0, ms=2)
     joint_dots, = right.plot([], [], "o", ls="none", mfc="none", mec="r", mew=1.2, ms=6)
     clock = fig.text(0.5, 0.02, "", ha="center", va="bottom", fontsize=8)
 
     def update(i: int) -> None:
         meas_line.set_data(*_mm(measured, i))
+        if links is not None:
+            link_line.set_data(*_mm(links, i))
         robot_line.set_data(*_mm(robot, i))
         joint_dots.set_data(*_mm(joints, i))
         clock.set_text(f"t = {i / rate_hz:.2f} s")
 
-    return fig, update, (meas_line, robot_line, joint_dots, clock)
+    return fig, update, (meas_line, link_line, robot_line, joint_dots, clock)
 
 
 def _stimulus_figure(xy, limits):
@@ -262,7 +278,7 @@ def _stimulus_figure(xy, limits):
     return fig, update, (line,)
 
 
-def _stroboscope_figure(robot, joints, measured, poses, rate_hz, title):
+def _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links=None):
     """The stroboscopic figure: poses ``poses`` overlaid, light (early) to dark (late)."""
     fig, ax = plt.subplots(figsize=STROBOSCOPE_SIZE_IN)
     shades = np.linspace(0.3, 1.0, len(poses)) if len(poses) > 1 else np.array([1.0])
@@ -270,6 +286,8 @@ def _stroboscope_figure(robot, joints, measured, poses, rate_hz, title):
     span = f"t = {poses[0] / rate_hz:.2f}-{poses[-1] / rate_hz:.2f} s, light to dark"
     for k, (i, s) in enumerate(zip(poses, shades)):
         last = k == len(poses) - 1
+        if links is not None:
+            ax.plot(*_mm(links, i), "-", color="0.6", alpha=float(s), lw=2.5, label="links" if last else None)
         ax.plot(*_mm(robot, i), "-", color=cmap(s), lw=2, label=f"robot ({span})" if last else None)
         ax.plot(*_mm(joints, i), "o", ls="none", mfc="none", mec="r", alpha=float(s), ms=6,
                 label="joints" if last else None)

@@ -225,6 +225,70 @@ def inspect(
 
 
 @app.command()
+def animate(
+    design: Path = typer.Argument(..., help="A design.json written by spinedesign optimize."),
+    trial: Optional[list[str]] = typer.Option(None, "--trial", help="Animate this trial (repeatable) [all]."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder [animations/ beside the design]."),
+    fps: float = typer.Option(30.0, "--fps", min=1.0, max=120.0, help="Frames per second of the animations."),
+    mp4: Optional[bool] = typer.Option(None, "--mp4/--no-mp4", help="Also write MP4 [when ffmpeg exists]."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+) -> None:
+    """Line animations of measured vs robot motion (Fig. 9) and stroboscopes (Fig. 12)."""
+    from . import media
+
+    _setup_logging(False)
+    written = media.write_animations(design, out, list(trial or []), fps, force, mp4)
+    out_console.print(f"wrote {len(written)} files to {written[0].parent}/")
+
+
+@app.command()
+def study(
+    design: Path = typer.Argument(..., help="A design.json written by spinedesign optimize."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder [study/ beside the design]."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the randomised presentation order."),
+    raters: int = typer.Option(5, "--raters", help="Rows of the rating sheet: one block per rater."),
+    trial: Optional[list[str]] = typer.Option(None, "--trial", help="Stimulus trial (repeatable) [the first "
+                                                                    "trial of each motion]."),
+    fps: float = typer.Option(30.0, "--fps", min=1.0, max=120.0),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+) -> None:
+    """Prepare an impression study: blinded stimuli of the original motion and
+    the best model per joint count, a rating sheet (7 SD pairs, 1-7) and its key."""
+    from . import media
+
+    _setup_logging(False)
+    written = media.prepare_study(design, out, seed, raters, list(trial or []), fps, force)
+    n = len(list((written[0]).glob("*.gif")))
+    out_console.print(f"wrote {n} stimuli, the rating sheet and its key (keep key.csv from the raters) "
+                      f"to {written[0].parent}/")
+
+
+@app.command()
+def ratings(
+    sheets: list[Path] = typer.Argument(..., help="Filled rating sheets (.csv or .xlsx)."),
+    key: Optional[Path] = typer.Option(None, "--key", help="The study's key.csv [key.csv beside the first sheet]."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Output folder [beside the first sheet]."),
+    allow_missing: bool = typer.Option(False, "--allow-missing", help="Drop blank scores instead of failing."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+) -> None:
+    """Analyse filled rating sheets: box plots (Fig. 10), Friedman and
+    Holm-corrected pairwise Wilcoxon tests with effect sizes."""
+    from . import media
+
+    _setup_logging(False)
+    first = Path(sheets[0])
+    analysis, written = media.analyse_ratings(list(sheets), key or first.parent / "key.csv",
+                                              out or first.parent, force, allow_missing)
+    table = Table(title="Friedman test per scale", title_justify="left")
+    for col in ("scale", "n_blocks", "chi2", "p", "kendall_w"):
+        table.add_column(col)
+    for row in analysis.friedman.itertuples():
+        table.add_row(row.scale, str(row.n_blocks), f"{row.chi2:.2f}", f"{row.p:.3g}", f"{row.kendall_w:.2f}")
+    out_console.print(table)
+    out_console.print(f"wrote {len(written)} files to {written[0].parent}/")
+
+
+@app.command()
 def version() -> None:
     """Print the version."""
     out_console.print(__version__)
