@@ -374,14 +374,13 @@ def _size_joint(name: str, site: str, need: _Need, catalog: Catalog, hw: Hardwar
     levers = [lv for _, lv in catalog.of("lever").sort_values(["lever_arm_mm", "part"]).iterrows()]
     fitting = [lv for lv in levers
                if lv.lever_arm_mm / 1000 <= need.upper_link_m - hw.module_allowance_mm / 1000 + 1e-9]
-    options = []
-    for lever in fitting or levers[:1]:
-        for _, cyl in catalog.of("cylinder").sort_values(["bore_mm", "stroke_mm", "part"]).iterrows():
-            if cyl.max_pressure_mpa < hw.pressure_mpa:
-                continue
-            guide = _smallest(catalog.of("guide"), "travel_mm", float(cyl.stroke_mm))
-            damper = _smallest(catalog.of("damper"), "travel_mm", float(cyl.stroke_mm))
-            options.append(_option(need, lever, cyl, guide, damper, hw))
+    cylinders = [c for _, c in catalog.of("cylinder").sort_values(["bore_mm", "stroke_mm", "part"]).iterrows()
+                 if c.max_pressure_mpa >= hw.pressure_mpa]
+    guides, dampers = catalog.of("guide"), catalog.of("damper")
+    travel = {float(c.stroke_mm): (_smallest(guides, "travel_mm", float(c.stroke_mm)),
+                                   _smallest(dampers, "travel_mm", float(c.stroke_mm))) for c in cylinders}
+    options = [_option(need, lever, cyl, *travel[float(cyl.stroke_mm)], hw)
+               for lever in (fitting or levers[:1]) for cyl in cylinders]
     if not options:
         raise DataError(f"{catalog.path}: no cylinder is rated for {hw.pressure_mpa:g} MPa")
     good = [o for o in options if _feasible(o)]

@@ -59,7 +59,7 @@ _CSS = ("body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;color:#1
 
 
 def _table(df: pd.DataFrame) -> str:
-    return df.to_markdown(index=False, floatfmt="g")
+    return df.to_markdown(index=False, floatfmt="g", missingval="")
 
 
 def _png(fig) -> bytes:
