@@ -36,3 +36,14 @@ def made(tmp_path_factory):
     out = tmp_path_factory.mktemp("made") / "design"
     assert main(["optimize", "--joints", "SACR+L4+L2+T6", "--out", str(out)]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def paper_made(tmp_path_factory):
+    """A paper-mode design of the bundled study (best models for 1..3 joints;
+    its first joint sits on the base marker, so the base link has no length)."""
+    from spinedesign.cli import main
+
+    out = tmp_path_factory.mktemp("paper") / "design"
+    assert main(["optimize", "--mode", "paper", "--max-joints", "3", "--out", str(out)]) == 0
+    return out

@@ -56,14 +56,6 @@ def test_a_changed_recording_is_refused(made, tmp_path, capsys):
     assert not (tmp_path / "a").exists() or not any((tmp_path / "a").iterdir())
 
 
-@pytest.fixture(scope="module")
-def paper_made(tmp_path_factory):
-    """A paper-mode design of the bundled study: best models for 1..3 joints."""
-    out = tmp_path_factory.mktemp("paper") / "design"
-    assert main(["optimize", "--mode", "paper", "--max-joints", "3", "--out", str(out)]) == 0
-    return out
-
-
 def test_refitted_models_reproduce_the_design(made, paper_made):
     """The stimuli's models are refitted from design.json: the chosen one must
     be the design's own motion (design mode: the same optimum, to the fit's

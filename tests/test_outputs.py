@@ -239,6 +239,37 @@ def test_mjcf_sites_and_gravity_match_the_design(robot, sizing, made, sample_q):
         assert model.actuator_ctrlrange[j][1] == pytest.approx(s.effort_nm, rel=1e-5)
 
 
+def test_paper_mode_robot_loads_in_every_client(paper_made, tmp_path):
+    """Paper mode puts the first joint on the base marker (a base link of no
+    length); every client must still load the robot and place its markers."""
+    import mujoco
+    import yourdfpy
+
+    robot = load_design(paper_made / "design.json")
+    sizing = size_robot(robot)
+    assert robot.link_lengths_m[0] < 1e-9 or robot.joint_names[0] != robot.marker_names[0]
+    q = robot.all_q()[::700]
+    expected = robot.marker_positions(q)
+    urdf = yourdfpy.URDF.load(str(paper_made / "robot.urdf"))
+    model = mujoco.MjModel.from_xml_path(str(paper_made / "robot.xml"))
+    data = mujoco.MjData(model)
+    for t in range(len(q)):
+        urdf.update_cfg({s.joint: q[t, j] for j, s in enumerate(sizing.joints)})
+        data.qpos[:] = q[t]
+        mujoco.mj_kinematics(model, data)
+        for i, name in enumerate(robot.marker_names):
+            want = [expected[t, i, 0], 0.0, expected[t, i, 1]]
+            assert np.abs(urdf.get_transform(f"marker_{name}", "base_link")[:3, 3] - want).max() < 1e-6
+            assert np.abs(data.site(name).xpos - want).max() < 1e-6
+    script = tmp_path / "load.py"
+    script.write_text("import sys, opensim as osim\nm = osim.Model(sys.argv[1])\ns = m.initSystem()\n"
+                      "print(m.getNumCoordinates(), m.getMarkerSet().getSize())\n")
+    done = subprocess.run([sys.executable, str(script), str(paper_made / "robot.osim")], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-2:] == [str(robot.n_joints), str(len(robot.marker_names))]
+
+
 _IK_SCRIPT = textwrap.dedent("""
     import sys, opensim as osim
     model_path, trc, out, clamped = sys.argv[1:5]

@@ -86,6 +86,9 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
            f"RMS marker error {robot.rms_m * 1000:.2f} mm; structure {structure_kg:.3f} kg "
            f"(+ {payload_kg:.3f} kg payload); parts {cost:.2f} EUR. "
            f"Made by spinedesign {__version__} ({robot.mode} mode).", ""]
+    if robot.mode == "paper":
+        md += ["Paper mode: each subject was fitted with links copied from its own posture, and the error above "
+               "is that fit's; the robot's links copy the subjects' mean posture and replay their angles.", ""]
     if not sizing.ok:
         md += ["> **NOT BUILDABLE WITH THIS CATALOGUE.** " + " ".join(f"{s}." for s in sizing.shortfalls), ""]
     md += _study_section(robot) + _constraints_section(robot, sizing)
@@ -95,7 +98,10 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
            "Centres are in the rest posture, relative to the base marker (x forward, y up). Angles are relative "
            "to the link below, flexion positive. Demands are the quasi-static torques the actuator supplies "
            "(gravity and damper) over every fitted frame; the forces needed include the safety factor "
-           f"{hw.safety_factor:g}.", "", _table(_by_joint(joints)), ""]
+           f"{hw.safety_factor:g}. Each cylinder drives a lever of arm r on the upper link through a slider, "
+           "so the rod moves r tan(q): stroke needed = r (tan q_max - tan q_min), the fitted range centred in "
+           "the stroke; the full-bore side drives the direction that needs more force.", "",
+           _table(_by_joint(joints)), ""]
     md += ["## Links", "", "Cut length = link length minus the joint modules' allowance "
            f"({hw.module_allowance_mm:g} mm per joint end).", "", _table(links), ""]
     md += ["## Bill of materials (summary)", "", _table(summary.round(4)), "",
