@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from spinedesign.errors import OutputError
 from PIL import Image
 
 from spinedesign import animate
@@ -139,7 +141,8 @@ def test_failed_render_leaves_nothing(tmp_path, data, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(animate.animation.PillowWriter, "finish", broken)
-    with pytest.raises(OSError, match="disk full"):
+    # A failed write is the user's disk, not a bug: one line naming the file.
+    with pytest.raises(OutputError, match=r"keep\.gif: cannot be written \(disk full\)"):
         write_comparison(out, measured, robot, joints, RATE_HZ, fps=FPS, dpi=DPI)
     assert out.read_bytes() == b"old"
     assert leftovers(tmp_path, {"keep.gif"}) == []

@@ -23,9 +23,6 @@ share one palette.
 
 from __future__ import annotations
 
-import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -35,6 +32,8 @@ from matplotlib import animation
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from PIL import Image
+
+from ._atomic import atomic_write
 
 matplotlib.use("Agg")  # after importing pyplot is fine: pyplot picks its backend on first use
 
@@ -156,7 +155,7 @@ def write_stroboscope(path: Path, robot: np.ndarray, joints: np.ndarray, rate_hz
     poses = np.unique(np.rint(np.linspace(0, len(robot) - 1, int(n_poses))).astype(int))
     fig = _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links)
     try:
-        return _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+        return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
     finally:
         plt.close(fig)
 
@@ -387,7 +386,7 @@ def _save_animation(path: Path, animated: tuple, frames: np.ndarray, fps: float,
                 writer.grab_frame()
 
     try:
-        return _atomic_write(path, render)
+        return atomic_write(path, render)
     finally:
         plt.close(fig)
 
@@ -429,32 +428,3 @@ class _Backdrop(Artist):
         renderer.draw_image(gc, 0, 0, self._bottom_up)
         gc.restore()
 
-
-def _atomic_write(path: Path, render: Callable[[str], None]) -> Path:
-    """Call ``render(tmp)`` on a temporary file beside ``path`` (same suffix), then
-    move it onto ``path`` with ``os.replace``; the temporary file is removed on failure."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.tmp-", suffix=path.suffix)
-    os.close(fd)
-    try:
-        render(tmp)
-        os.chmod(tmp, _new_file_mode(path))  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
-
-
-def _new_file_mode(path: Path) -> int:
-    """Permission bits for an output file: those of the file it replaces, else 0666 less the umask."""
-    try:
-        return path.stat().st_mode & 0o777
-    except OSError:
-        mask = os.umask(0)
-        os.umask(mask)
-        return 0o666 & ~mask

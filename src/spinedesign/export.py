@@ -438,32 +438,19 @@ def write_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[s
                   force: bool = False) -> list[Path]:
     """Render ``kinds`` into a scratch folder beside ``out``, then move each
     file in with ``os.replace``: nothing is ever half-written."""
-    import os
     import shutil
-    import tempfile
+
+    from ._atomic import move_into, scratch_folder
 
     names = export_names(kinds)
     check_export_targets(out, names, force)
     out.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix=".spinedesign-export-", dir=out))
+    scratch = scratch_folder(out, "export")
     try:
         chosen = list(EXPORT_FILES) if "all" in kinds else [k for k in EXPORT_FILES if k in kinds]
         for kind in chosen:
             _render(kind, robot, sizing, scratch)
-        written = []
-        for name in names:
-            target = out / name
-            if (scratch / name).is_dir():
-                old = None
-                if target.exists():
-                    old = Path(tempfile.mkdtemp(prefix=".spinedesign-old-", dir=out))
-                    os.replace(target, old / name)
-                os.replace(scratch / name, target)
-                if old is not None:
-                    shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(scratch / name, target)
-            written.append(target)
+        written = move_into(scratch, out, names)
         return written
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

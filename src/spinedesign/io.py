@@ -84,7 +84,6 @@ import math
 import os
 import re
 import struct
-import tempfile
 from io import StringIO
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -92,7 +91,8 @@ from typing import Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from spinedesign.errors import DataError, MarkerError, OutputError, ProblemError
+from spinedesign._atomic import atomic_write_text
+from spinedesign.errors import DataError, MarkerError, ProblemError
 from spinedesign.trial import Trial
 
 log = logging.getLogger(__name__)
@@ -406,44 +406,6 @@ def _check_labels(path: Path, labels: Sequence[str]) -> None:
         if lab in seen:
             raise MarkerError(_one_line(f"{path}: duplicate marker label {lab!r}"))
         seen.add(lab)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temp file in the same folder, then os.replace)."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise OutputError(f"{path}: folder {folder} does not exist")
-    tmp_name = None
-    try:
-        with tempfile.NamedTemporaryFile(
-            "w", encoding="utf-8", newline="", dir=folder, prefix=f".{path.name}.", suffix=".tmp", delete=False
-        ) as handle:
-            tmp_name = handle.name
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp_name, _new_file_mode(path))  # mkstemp makes 0600 files
-        os.replace(tmp_name, path)
-        tmp_name = None
-    except OSError as exc:
-        raise OutputError(_one_line(f"{path}: cannot be written ({exc.strerror or exc})")) from None
-    finally:
-        if tmp_name is not None:
-            try:
-                os.unlink(tmp_name)
-            except OSError:
-                pass
-
-
-def _new_file_mode(path: Path) -> int:
-    """Permission bits for an output file: those of the file it replaces, else 0666 less the umask."""
-    try:
-        return path.stat().st_mode & 0o777
-    except OSError:
-        mask = os.umask(0)
-        os.umask(mask)
-        return 0o666 & ~mask
 
 
 def _fmt_num(value: float, scale: float) -> str:
@@ -852,7 +814,7 @@ def write_trc(path: str | os.PathLike, trial: Trial, units: str = "mm") -> None:
     for k in range(n_frames):
         cells = [str(k + 1), f"{times[k]:.10g}"] + [_fmt_num(v, scale) for v in flat[k]]
         out.write("\t".join(cells) + "\t\n")
-    _atomic_write_text(p, out.getvalue())
+    atomic_write_text(p, out.getvalue())
     log.info("%s: wrote %d frames x %d markers (%s)", p, n_frames, n_markers, unit)
 
 
@@ -1387,7 +1349,7 @@ def write_wide_csv(path: str | os.PathLike, trial: Trial) -> None:
     times = trial.time_s
     for k in range(trial.n_frames):
         writer.writerow([f"{times[k]:.10g}"] + [_fmt_num(v, 1.0) for v in flat[k]])
-    _atomic_write_text(p, out.getvalue())
+    atomic_write_text(p, out.getvalue())
     log.info("%s: wrote %d frames x %d markers", p, trial.n_frames, trial.n_markers)
 
 

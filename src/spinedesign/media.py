@@ -16,15 +16,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import animate, ratings
+from ._atomic import move_into, scratch_folder
 from .chain import Chain, forward
 from .errors import DataError, OutputError, ProblemError
 from .problem import Study, load_study, problem_from_dict
@@ -191,7 +190,7 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
     models = model_motions(robot, study)
     plan = ratings.stimulus_plan([m.model for m in models], chosen, seed)
     out.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix=".spinedesign-study-", dir=out))
+    scratch = scratch_folder(out, "study")
     try:
         (scratch / "stimuli").mkdir()
         by_model = {m.model: m for m in models}
@@ -210,25 +209,9 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
             "seed": seed, "raters": raters, "fps": fps, "trials": chosen, "models": [m.model for m in models],
             "design": str(Path(design_path).resolve()), "n_stimuli": len(plan),
             "note": "key.csv unblinds the stimuli: keep it from the raters"}, indent=2) + "\n")
-        return _move_in(scratch, out, list(STUDY_FILES))
+        return move_into(scratch, out, list(STUDY_FILES))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-
-
-def _move_in(scratch: Path, out: Path, names: list[str]) -> list[Path]:
-    """Move each rendered file or folder into ``out`` with ``os.replace``."""
-    written = []
-    for name in names:
-        target = out / name
-        if target.is_dir():
-            old = Path(tempfile.mkdtemp(prefix=".spinedesign-old-", dir=out))
-            os.replace(target, old / name)
-            os.replace(scratch / name, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(scratch / name, target)
-        written.append(target)
-    return written
 
 
 def models_order(key_models: list[str]) -> list[str]:

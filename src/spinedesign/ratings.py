@@ -63,7 +63,6 @@ import io
 import math
 import os
 import re
-import tempfile
 import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -73,6 +72,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from ._atomic import atomic_write_bytes, atomic_write_text
 from .errors import DataError, OutputError
 
 __all__ = [
@@ -175,49 +175,6 @@ def _check_names(names: Sequence[str], what: str) -> list[str]:
     return names
 
 
-def _new_file_mode(path: Path) -> int:
-    """Permission bits for an output: those of the file it replaces, else 0666 less the umask."""
-    try:
-        return path.stat().st_mode & 0o777
-    except OSError:
-        mask = os.umask(0)
-        os.umask(mask)
-        return 0o666 & ~mask
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temp file in the same folder and ``os.replace``."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise OutputError(f"{path}: folder {folder} does not exist")
-    tmp_name = None
-    try:
-        with tempfile.NamedTemporaryFile(
-            "wb", dir=folder, prefix=f".{path.name}.", suffix=".tmp", delete=False
-        ) as handle:
-            tmp_name = handle.name
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp_name, _new_file_mode(path))
-        os.replace(tmp_name, path)
-        tmp_name = None
-    except OSError as exc:
-        raise OutputError(_one_line(f"{path}: cannot be written ({exc.strerror or exc})")) from None
-    finally:
-        if tmp_name is not None:
-            try:
-                os.unlink(tmp_name)
-            except OSError:
-                pass
-    return path
-
-
-def _atomic_write_text(path: Path, text: str) -> Path:
-    return _atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def _csv_text(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
@@ -301,7 +258,7 @@ def write_rating_sheet(path: Path, plan: pd.DataFrame, raters: int | list[str] =
         for rater in names
         for r in plan.itertuples(index=False)
     ]
-    return _atomic_write_text(Path(path), _csv_text(SHEET_COLUMNS, rows))
+    return atomic_write_text(Path(path), _csv_text(SHEET_COLUMNS, rows))
 
 
 def sheet_instructions() -> str:
@@ -343,7 +300,7 @@ def write_key(path: Path, plan: pd.DataFrame) -> Path:
     """Write the plan (the unblinding key: stimulus -> model, motion) as CSV; returns ``path``."""
     plan = _check_plan(plan, KEY_COLUMNS)
     cols = list(KEY_COLUMNS) + [c for c in plan.columns if c not in KEY_COLUMNS]
-    return _atomic_write_text(Path(path), _frame_csv(plan[cols]))
+    return atomic_write_text(Path(path), _frame_csv(plan[cols]))
 
 
 # --------------------------------------------------------------------------
@@ -895,7 +852,7 @@ def plot_boxes(
         fig.savefig(buf, format="png")
     finally:
         plt.close(fig)
-    return _atomic_write_bytes(Path(path), buf.getvalue())
+    return atomic_write_bytes(Path(path), buf.getvalue())
 
 
 def _fmt_p(p: float) -> str:
@@ -997,9 +954,9 @@ def write_analysis(
     except OSError as exc:
         raise OutputError(_one_line(f"{out}: cannot create folder ({exc.strerror or exc})")) from None
     paths = [out / name for name in ANALYSIS_FILES]
-    _atomic_write_text(paths[0], _frame_csv(analysis.summary))
-    _atomic_write_text(paths[1], _frame_csv(analysis.friedman))
-    _atomic_write_text(paths[2], _frame_csv(analysis.pairwise))
+    atomic_write_text(paths[0], _frame_csv(analysis.summary))
+    atomic_write_text(paths[1], _frame_csv(analysis.friedman))
+    atomic_write_text(paths[2], _frame_csv(analysis.pairwise))
     plot_boxes(ratings, paths[3], models_order=list(analysis.models), scales=list(analysis.scales))
-    _atomic_write_text(paths[4], _report(analysis, ratings))
+    atomic_write_text(paths[4], _report(analysis, ratings))
     return paths

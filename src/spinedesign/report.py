@@ -9,10 +9,8 @@ outputs are only replaced with ``force``.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import shutil
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -24,6 +22,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import __version__  # noqa: E402
+from ._atomic import move_into, scratch_folder  # noqa: E402
 from .chain import Chain, forward, joint_positions  # noqa: E402
 from .design import Design  # noqa: E402
 from .errors import OutputError  # noqa: E402
@@ -396,17 +395,13 @@ def write_outputs(out: Path, study: Study, result, design: Design, force: bool,
     content, if made already); returns the paths written."""
     check_output_dir(out, force)
     out.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix=".spinedesign-", dir=out))
+    scratch = scratch_folder(out, "fit")
     try:
         structures_table(result).to_csv(scratch / "structures.csv", index=False, float_format="%.6g")
         record = record if record is not None else design_dict(study, result, design)
         (scratch / "design.json").write_text(json.dumps(record, indent=2) + "\n")
         plot_error_vs_joints(result, scratch / "error_vs_joints.png")
         plot_postures(study, result, scratch / "postures.png")
-        written = []
-        for name in OUTPUT_FILES:
-            os.replace(scratch / name, out / name)
-            written.append(out / name)
-        return written
+        return move_into(scratch, out, OUTPUT_FILES)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
