@@ -11,22 +11,11 @@ import pytest
 from PIL import Image
 
 from spinedesign import animate
+from _cli import one_line_error, run
 from spinedesign.cli import main
 from spinedesign.media import load_measured, model_motions
 from spinedesign.ratings import SCALES
 from spinedesign.robot import load_design
-
-
-def run(argv: list, capsys) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_line_error(code: int, err: str) -> str:
-    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("warning:")]
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("spinedesign: error:"), err
-    return lines[0]
 
 
 def test_animate_writes_gif_mp4_and_stroboscope(made, tmp_path, capsys):

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from _cli import one_line_error, run
 from spinedesign.cli import main
 from spinedesign.errors import DataError, SizingError
 from spinedesign.export import EXPORT_FILES, write_trc
@@ -25,19 +26,6 @@ from spinedesign.problem import load_study, problem_from_dict
 from spinedesign.robot import load_design
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def run(argv: list, capsys) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_line_error(code: int, err: str) -> str:
-    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("warning:")]
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("spinedesign: error:"), err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _cli import run
 
 from spinedesign.hardware import default_catalog_path
 
@@ -21,12 +22,6 @@ SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 MILLARD = SHARED / "millard2017-stoop" / "VUA2UHEI" / "3D"
 BANDAI = SHARED / "bandai-motion" / "Bandai-Namco-Research-Motiondataset-1" / "data"
 KERAAL = SHARED / "keraal-sample" / "draw_skeleton" / "dataSampleKeraal"
-
-
-def run(argv: list[str], capsys) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def assert_clean_failure(code: int, err: str, out_dir: Path, *needles: str) -> None:

@@ -76,6 +76,18 @@ def _remove(tmp: str) -> None:
         pass
 
 
+def claim_outputs(out: Path, names: Iterable[str], force: bool) -> None:
+    """Fail before any work if ``out`` is not a folder, or if an output
+    exists and ``force`` is not set (the message names it and --force)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a folder")
+    if not force:
+        for name in names:
+            if (out / name).exists():
+                raise OutputError(f"{out / name}: exists; use --force to overwrite")
+
+
 def scratch_folder(out: Path, tag: str) -> Path:
     """A fresh hidden folder inside ``out`` to render outputs into."""
     return Path(tempfile.mkdtemp(prefix=f".spinedesign-{tag}-", dir=out))

@@ -424,14 +424,9 @@ def _write_xlsx(path: Path, sheets: dict[str, pd.DataFrame]) -> None:
 
 def check_export_targets(out: Path, names: list[str], force: bool) -> None:
     """Fail before any work if an output exists and ``force`` is not set."""
-    from .errors import OutputError
+    from ._atomic import claim_outputs
 
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder")
-    if not force:
-        for name in names:
-            if (out / name).exists():
-                raise OutputError(f"{out / name}: exists; use --force to overwrite")
+    claim_outputs(out, names, force)
 
 
 def write_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[str, ...], out: Path,

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from . import animate, ratings
-from ._atomic import move_into, scratch_folder
+from ._atomic import claim_outputs, move_into, scratch_folder
 from .chain import Chain, forward
-from .errors import DataError, OutputError, ProblemError
+from .errors import DataError, ProblemError
 from .problem import Study, load_study, problem_from_dict
 from .robot import RobotDesign, load_design
 
@@ -61,15 +61,6 @@ def _pick_trials(robot: RobotDesign, names: list[str] | None) -> list[int]:
     return out
 
 
-def _claim(out: Path, names: list[str], force: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder")
-    if not force:
-        for name in names:
-            if (out / name).exists():
-                raise OutputError(f"{out / name}: exists; use --force to overwrite")
-
-
 def animation_names(robot: RobotDesign, trials: list[int], mp4: bool) -> list[str]:
     names = []
     for k in trials:
@@ -91,7 +82,7 @@ def write_animations(design_path: Path, out: Path | None = None, trials: list[st
     elif mp4 and not animate.ffmpeg_available():
         raise ProblemError("--mp4: ffmpeg is not installed")
     names = animation_names(robot, chosen, mp4)
-    _claim(out, names, force)
+    claim_outputs(out, names, force)
     study = load_measured(robot)
     by_name = {t.name: t for t in study.trials}
     out.mkdir(parents=True, exist_ok=True)
@@ -184,7 +175,7 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
     out = Path(out) if out is not None else Path(design_path).parent / "study"
     if raters < 1:
         raise ProblemError(f"--raters {raters}: need at least one rater")
-    _claim(out, list(STUDY_FILES), force)
+    claim_outputs(out, list(STUDY_FILES), force)
     study = load_measured(robot)
     chosen = _stimulus_trials(study, trials)
     models = model_motions(robot, study)

@@ -72,7 +72,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ._atomic import atomic_write_bytes, atomic_write_text
+from ._atomic import atomic_write_bytes, atomic_write_text, claim_outputs
 from .errors import DataError, OutputError
 
 __all__ = [
@@ -943,12 +943,7 @@ def write_analysis(
     Each file is written atomically (temp file in the folder, then os.replace).
     """
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder")
-    if not force:
-        for name in ANALYSIS_FILES:
-            if (out / name).exists():
-                raise OutputError(f"{out / name}: exists; use --force to overwrite")
+    claim_outputs(out, ANALYSIS_FILES, force)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -22,10 +22,9 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import __version__  # noqa: E402
-from ._atomic import move_into, scratch_folder  # noqa: E402
+from ._atomic import claim_outputs, move_into, scratch_folder  # noqa: E402
 from .chain import Chain, forward, joint_positions  # noqa: E402
 from .design import Design  # noqa: E402
-from .errors import OutputError  # noqa: E402
 from .problem import Study  # noqa: E402
 from .design_search import DesignSearchResult  # noqa: E402
 
@@ -35,13 +34,7 @@ OUTPUT_FILES = ("structures.csv", "design.json", "error_vs_joints.png", "posture
 
 def check_output_dir(out: Path, force: bool) -> None:
     """Fail before any work if outputs exist and ``force`` is not set."""
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder")
-    if force:
-        return
-    existing = [f for f in OUTPUT_FILES if (out / f).exists()]
-    if existing:
-        raise OutputError(f"{out}: {existing[0]} exists; use --force to overwrite")
+    claim_outputs(out, OUTPUT_FILES, force)
 
 
 def structures_table(result) -> pd.DataFrame:
