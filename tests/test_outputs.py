@@ -17,7 +17,6 @@ import pandas as pd
 import pytest
 
 from _cli import one_line_error, run
-from spinedesign.cli import main
 from spinedesign.errors import DataError, SizingError
 from spinedesign.export import EXPORT_FILES, write_trc
 from spinedesign.hardware import (PointMass, cylinder_forces_n, default_catalog_path, gravity_torque, load_catalog,

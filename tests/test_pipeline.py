@@ -13,7 +13,6 @@ from _cli import run
 
 from spinedesign.hardware import default_catalog_path
 
-from spinedesign.cli import main
 from spinedesign.io import write_trc
 from spinedesign.synthetic.planted import planted_chain
 from spinedesign.trial import Trial
