@@ -177,18 +177,63 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     out = Path(out) if out is not None else Path("results") / spec.name
     check_output_dir(out, force)
     check_export_targets(out, export_names(["all"]), force)
-    catalog = load_catalog(spec.resolve(spec.hardware.catalog) if spec.hardware.catalog else None)
+    catalog = study_catalog(spec)
     study = load_study(spec)
-    finish = _Finisher(catalog, allow_shortfall)
-    if spec.search.mode == "design":
-        return _optimize_design(study, out, force, progress, finish)
-    if spec.search.joints or spec.search.verify or spec.search.per_subject:
-        raise ProblemError("--joints, --verify and --per-subject need --mode design")
-    options = search_options(study)
-    result = search_structures(study.groups(), study.marker_names, options, progress)
-    design = make_design(result.chosen, study.marker_names, result.reference,
-                         (options.joint_lo_rad, options.joint_hi_rad), options.min_link_m)
-    return finish(study, result, design, out, force)
+    result = search_study(study, progress)
+    design = dimension(study, result)
+    record, robot, sizing = finish(study, result, design, catalog, allow_shortfall)
+    try:
+        written = write_outputs(out, study, result, design, force, record)
+        written += write_exports(robot, sizing, ["all"], out, force)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    return OptimizeOutcome(study, result, design, out, tuple(written), sizing)
+
+
+def study_catalog(spec: ProblemSpec) -> Catalog:
+    """The parts catalogue a problem names (the shipped one by default)."""
+    return load_catalog(spec.resolve(spec.hardware.catalog) if spec.hardware.catalog else None)
+
+
+def search_study(study: Study, progress: Callable[[int, int], None] | None = None):
+    """Search the structures of a study in its mode (or fit the one given):
+    a DesignSearchResult (design mode) or a SearchResult (paper mode)."""
+    if study.spec.search.mode == "paper":
+        if study.spec.search.joints or study.spec.search.verify or study.spec.search.per_subject:
+            raise ProblemError("--joints, --verify and --per-subject need --mode design")
+        return search_structures(study.groups(), study.marker_names, search_options(study), progress)
+    options = design_options(study)
+    data, owner = study.pooled()
+    rate = study.rate_hz if options.design.max_speed_rad_s is not None else None
+    fixed = parse_joints(study.spec.search.joints, study.marker_names) if study.spec.search.joints else None
+    result = search_designs(data, owner, study.subjects, study.reference, study.marker_names, options, progress,
+                            structures=(fixed,) if fixed else None, rate_hz=rate)
+    if study.spec.search.per_subject and len(study.subjects) > 1:
+        result = with_subject_designs(result, study, options, rate)
+    return result
+
+
+def dimension(study: Study, result) -> Design:
+    """The chosen structure of a search as a dimensioned design."""
+    if isinstance(result, DesignSearchResult):
+        options = design_options(study)
+        rate = study.rate_hz if options.design.max_speed_rad_s is not None else None
+        data, _ = study.pooled()
+        return make_free_design(result.chosen, study.marker_names, study.reference, options.design, rate,
+                                data.trial_of_frame)
+    o = result.options
+    return make_design(result.chosen, study.marker_names, result.reference, (o.joint_lo_rad, o.joint_hi_rad),
+                       o.min_link_m)
+
+
+def finish(study: Study, result, design: Design, catalog: Catalog,
+           allow_shortfall: bool) -> tuple[dict, RobotDesign, Sizing]:
+    """Check a design against its constraints, make its design.json record,
+    read it back as the robot and size the robot's actuators."""
+    check_design(design)
+    record = design_dict(study, result, design)
+    robot = design_from_dict(record, where="the fitted design")
+    return record, robot, sized(robot, catalog, allow_shortfall)
 
 
 def sized(robot: RobotDesign, catalog: Catalog, allow_shortfall: bool) -> Sizing:
@@ -202,40 +247,6 @@ def sized(robot: RobotDesign, catalog: Catalog, allow_shortfall: bool) -> Sizing
     return sizing
 
 
-@dataclass(frozen=True)
-class _Finisher:
-    """Check, size and write a fitted design: the last step of optimize."""
-
-    catalog: Catalog
-    allow_shortfall: bool
-
-    def __call__(self, study: Study, result, design: Design, out: Path, force: bool) -> OptimizeOutcome:
-        check_design(design)
-        record = design_dict(study, result, design)
-        robot = design_from_dict(record, where="the fitted design")
-        sizing = sized(robot, self.catalog, self.allow_shortfall)
-        try:
-            written = write_outputs(out, study, result, design, force, record)
-            written += write_exports(robot, sizing, ["all"], out, force)
-        except OSError as exc:
-            raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
-        return OptimizeOutcome(study, result, design, out, tuple(written), sizing)
-
-
-def _optimize_design(study: Study, out: Path, force: bool, progress, finish: _Finisher) -> OptimizeOutcome:
-    options = design_options(study)
-    data, owner = study.pooled()
-    rest = study.reference
-    rate = study.rate_hz if options.design.max_speed_rad_s is not None else None
-    fixed = parse_joints(study.spec.search.joints, study.marker_names) if study.spec.search.joints else None
-    result = search_designs(data, owner, study.subjects, rest, study.marker_names, options, progress,
-                            structures=(fixed,) if fixed else None, rate_hz=rate)
-    if study.spec.search.per_subject and len(study.subjects) > 1:
-        result = with_subject_designs(result, study, options, rate)
-    design = make_free_design(result.chosen, study.marker_names, rest, options.design, rate, data.trial_of_frame)
-    return finish(study, result, design, out, force)
-
-
 def with_subject_designs(result: DesignSearchResult, study: Study, options: DesignSearchOptions,
                          rate: float | None) -> DesignSearchResult:
     """The chosen structure fitted to each subject alone (per-subject designs)."""
@@ -245,6 +256,36 @@ def with_subject_designs(result: DesignSearchResult, study: Study, options: Desi
     for g in study.groups():
         fits[g.name] = fit_design(result.chosen.structure, g.data, g.reference, options.design, rate_hz=rate)
     return _replace(result, per_subject=fits)
+
+
+def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjects: str = "all",
+          out: Path | None = None, options=None, force: bool = False,
+          progress: Callable[[int, int], None] | None = None):
+    """Plan every case of a sweep (the problem's ``[sweep]`` table, then the
+    axes given here, which win on the same key) and run the ones not stored
+    yet (default folder ``results/<study>-sweep/``)."""
+    from .sweep import Axis, SweepOptions, axes_from_table, parse_ranges, parse_values, plan_cases, run_sweep
+
+    spec = build_problem(inputs, overrides)
+    chosen = {a.key: a for a in axes_from_table(spec.sweep, "problem")}
+    for key, text in axes.items():
+        if text is None:
+            continue
+        option = "--" + key.rsplit(".", 1)[-1].replace("_mm", "").replace("_deg", "").replace("_pct", "").replace(
+            "_", "-")
+        if key == "constraints.joint_range_deg":
+            chosen[key] = Axis(key, parse_ranges(text, option))
+        else:
+            chosen[key] = Axis(key, parse_values(text, option, integer=key == "constraints.max_joints"))
+    if subjects not in ("all", "each"):
+        raise ProblemError(f"--subjects {subjects!r}: expected each or all")
+    if subjects == "each":
+        chosen["subject"] = Axis("subject", tuple(dict.fromkeys(t.subject for t in spec.trials)))
+    if spec.search.per_subject or spec.search.verify and spec.search.mode == "paper":
+        raise ProblemError("sweep: --per-subject is not swept; use --subjects each")
+    cases = plan_cases(spec, list(chosen.values()))
+    out = Path(out) if out is not None else Path("results") / f"{spec.name}-sweep"
+    return run_sweep(cases, out, options or SweepOptions(), progress, force)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from . import __version__, api
@@ -113,15 +113,17 @@ class _LazyBar:
     """A progress bar that appears with the first report, so that an error
     before the search prints nothing but its one line."""
 
-    def __init__(self) -> None:
+    def __init__(self, what: str = "fitting structures", eta: bool = False) -> None:
         self._bar: Progress | None = None
         self._task = None
+        self._what = what
+        self._eta = eta
 
     def update(self, done: int, total: int) -> None:
         if self._bar is None:
-            self._bar = Progress(TextColumn("fitting structures"), BarColumn(),
-                                 TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
-                                 console=err_console, transient=True)
+            columns = [TextColumn(self._what), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                       TimeElapsedColumn()] + ([TextColumn("ETA"), TimeRemainingColumn()] if self._eta else [])
+            self._bar = Progress(*columns, console=err_console, transient=True)
             self._bar.start()
             self._task = self._bar.add_task("fit", total=total)
         self._bar.update(self._task, completed=done, total=total)
@@ -222,6 +224,67 @@ def inspect(
             for row in info["planarity"]:
                 out_console.print(f"  {row['marker']}: out-of-plane RMS {row['out_of_plane_rms_mm']:.1f} mm, "
                                   f"in-plane range {row['in_plane_range_mm']:.0f} mm")
+
+
+@app.command()
+def sweep(
+    inputs: list[Path] = typer.Argument(None, help="One problem file (.toml), or recording files. "
+                                                   "None: the bundled example study."),
+    max_joints: Optional[str] = typer.Option(None, "--max-joints", help="Joint counts to search, e.g. 1..6."),
+    min_link: Optional[str] = typer.Option(None, "--min-link", help="Minimum link lengths, mm, e.g. 60:140:20 "
+                                                                    "(inclusive) or 80,100."),
+    joint_range: Optional[str] = typer.Option(None, "--joint-range", help="Joint ranges in degrees, "
+                                                                         "e.g. \"-3,17;-5,20;-10,30\"."),
+    max_depth: Optional[str] = typer.Option(None, "--max-depth", help="Design mode: maximum centre depths, mm."),
+    tolerance: Optional[str] = typer.Option(None, "--tolerance", help="Choice tolerances, %."),
+    subjects: str = typer.Option("all", "--subjects", help="all (pooled) or each (every subject alone)."),
+    mode: Optional[str] = typer.Option(None, "--mode", help="design or paper [design]."),
+    executor: str = typer.Option("local", "--executor", help="local (a process pool) or dask."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="A Dask scheduler, tcp://HOST:PORT "
+                                                                      "(implies --executor dask)."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Local worker processes [all cores]."),
+    share: bool = typer.Option(True, "--share/--no-share", help="Share one search among cases that differ "
+                                                                "only in settings applied after the fit."),
+    markers: Optional[str] = typer.Option(None, "--markers", help="Spine markers bottom to top."),
+    reference: Optional[str] = typer.Option(None, "--reference", help="mean, rest or static:FILE [rest]."),
+    max_speed: Optional[float] = typer.Option(None, "--max-speed", help="Maximum joint speed, deg/s."),
+    smooth: Optional[float] = typer.Option(None, "--smooth", help="Temporal-smoothness weight [0]."),
+    objective: Optional[str] = typer.Option(None, "--objective", help="sum or worst-trial [sum]."),
+    up: Optional[str] = typer.Option(None, "--up"),
+    forward: Optional[str] = typer.Option(None, "--forward"),
+    base: Optional[str] = typer.Option(None, "--base", help="fixed or follow."),
+    plane_per: Optional[str] = typer.Option(None, "--plane-per", help="subject, trial or study."),
+    catalog: Optional[Path] = typer.Option(None, "--catalog", help="Parts catalogue CSV."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Sweep folder [results/<study>-sweep/]; a sweep "
+                                                           "started again there skips every finished case."),
+    force: bool = typer.Option(False, "--force", help="Forget the stored cases and compute every case again."),
+) -> None:
+    """Run optimize over a grid of constraints, in parallel and resumably."""
+    from .sweep import SweepOptions
+
+    _setup_logging(False)
+    overrides = api.Overrides(markers=markers, reference=reference, up=up, forward=forward, base=base,
+                              plane_per=plane_per, mode=mode, max_speed_deg_s=max_speed, smooth=smooth,
+                              objective=objective, catalog=str(catalog) if catalog is not None else None)
+    axes = {"constraints.max_joints": max_joints, "constraints.min_link_mm": min_link,
+            "constraints.joint_range_deg": joint_range, "constraints.max_depth_mm": max_depth,
+            "search.tolerance_pct": tolerance}
+    options = SweepOptions(executor=executor, scheduler=scheduler, share=share,
+                           **({"workers": workers} if workers else {}))
+    bar = _LazyBar("cases", eta=True)
+    try:
+        o = api.sweep(list(inputs or []), overrides, axes, subjects, out, options, force, bar.update)
+    finally:
+        bar.close()
+    status = o.table["status"].value_counts().to_dict()
+    searches = f"{o.units} search{'es' if o.units != 1 else ''}"
+    out_console.print(f"sweep: {len(o.cases)} cases in {searches}; {o.reused} already done, "
+                      f"{o.computed} computed in {o.elapsed_s:.1f} s; "
+                      + ", ".join(f"{v} {k}" for k, v in sorted(status.items())))
+    for row in o.table[o.table.status != "ok"].head(5).itertuples():
+        err_console.print(f"[yellow]warning:[/] case {row.case}: {row.status}: {row.reason}", highlight=False,
+                          soft_wrap=True)
+    out_console.print(f"wrote {', '.join(p.name for p in o.written)} and cases/ to {o.written[0].parent}/")
 
 
 @app.command()

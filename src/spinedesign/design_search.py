@@ -401,6 +401,19 @@ def _best_per_count(scores: list[DesignScore], tie_tolerance: float) -> dict[int
     return best
 
 
+def restrict(result: DesignSearchResult, max_joints: int, tolerance: float) -> DesignSearchResult:
+    """The search as if run with a smaller or equal ``max_joints`` and another
+    ``tolerance``: each joint count is searched on its own, so its best
+    structure does not depend on how many counts were searched."""
+    best = {n: s for n, s in result.best.items() if n <= max_joints}
+    if not best:
+        raise InfeasibleError("no structure meets the constraints")
+    options = replace(result.options, max_joints=max_joints, tolerance=tolerance)
+    scores = tuple(s for s in result.scores if s.n_joints <= max_joints)
+    return replace(result, scores=scores, best=best, chosen=choose(best, tolerance), options=options,
+                   per_subject={})
+
+
 def choose(best: dict[int, DesignScore], tolerance: float) -> DesignScore:
     """The fewest joints whose best RMS is within ``tolerance`` of the best RMS
     at the largest joint count searched."""

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import logging
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -128,6 +128,7 @@ class ProblemSpec(_Strict):
     constraints: ConstraintSpec = ConstraintSpec()
     search: SearchSpec = SearchSpec()
     hardware: HardwareSpec = HardwareSpec()
+    sweep: dict[str, Any] = Field(default_factory=dict)  # spinedesign sweep: dotted key -> values
     base_dir: str = "."
 
     def resolve(self, path: str) -> Path:
@@ -213,6 +214,15 @@ class Study:
     @property
     def name(self) -> str:
         return self.spec.name
+
+    def with_settings(self, spec: ProblemSpec) -> "Study":
+        """The same data under another problem's constraints, search and
+        hardware settings (its markers, trials, plane and reference must be
+        this study's)."""
+        data = ("markers", "trials", "plane", "reference", "base_dir")
+        if any(getattr(spec, k) != getattr(self.spec, k) for k in data):
+            raise ValueError("with_settings: the problem reads other data")
+        return replace(self, spec=spec, constraints=Constraints.from_spec(spec.constraints))
 
     @property
     def marker_names(self) -> tuple[str, ...]:

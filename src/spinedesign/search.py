@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Callable
 
@@ -285,6 +285,29 @@ def _verified(score: StructureScore, groups: list[Group], names, reference, opti
         log.warning("structure %s: restarts improved %d frame(s) by %.3g m^2 in all",
                     score.label, fit.restart_improved_frames, fit.restart_gain_m2)
     return _score(score.structure, parts, groups, names, reference, options, verified=True)
+
+
+def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
+            options: SearchOptions) -> SearchResult:
+    """The search as if run with ``options`` (a smaller or equal max_joints,
+    any min_link_m and tolerance; the same joint range and solver): the fits
+    do not depend on the minimum link, so feasibility is flagged again from
+    each structure's joint spacing, the best per count picked again, and any
+    new contender verified as :func:`search_structures` would."""
+    most = check_feasible(result.reference, names, options)
+    scores = [replace(s, feasible=bool(s.shortest_link_m >= options.min_link_m - 1e-12))
+              for s in result.scores if s.n_joints <= options.max_joints]
+    best = _best_per_count(scores)
+    if options.verify_best:
+        contenders = [s for s in scores if s.feasible and
+                      s.fit.sse_m2 <= best[s.n_joints].fit.sse_m2 * (1 + options.verify_margin)]
+        verified = {s.structure: s if s.verified else _verified(s, groups, names, result.reference, options)
+                    for s in contenders}
+        scores = [verified.get(s.structure, s) for s in scores]
+        best = _best_per_count(scores)
+    chosen = choose_design(best, options.tolerance)
+    return SearchResult(tuple(scores), best, chosen, options, result.elapsed_s, most, result.reference,
+                        result.groups)
 
 
 def choose_design(best: dict[int, StructureScore], tolerance: float) -> StructureScore:

@@ -1,0 +1,526 @@
+"""Constraint sweeps: one optimize per combination of settings, sharing work,
+in parallel, resumable.
+
+A sweep is a base problem and axes: dotted problem keys (such as
+``constraints.min_link_mm``) with the values to try, plus ``subject`` to run
+every subject alone. Every combination is a *case*; its id is the hash of its
+whole problem, so the same case always has the same id.
+
+Shared work. Cases that differ only in settings applied after the fit share
+one search, a *unit*: the joint count searched (each count is searched on its
+own, so a search to 6 joints holds the searches to 1..5), the choice
+tolerance, the hardware (sizing only) and, in paper mode, the minimum link
+(paper-mode fits do not depend on it; feasibility is flagged from the joint
+spacing afterwards, see :func:`spinedesign.search.rescore`). Within a worker
+process the loaded study is reused by every unit that reads the same data.
+
+Running. Units go to a local process pool (default: one worker per core) or
+to a Dask distributed cluster. Each finished case is stored at once, atomically,
+as ``cases/<id>.json``; a sweep started again skips every stored case, so a
+killed sweep loses nothing it had finished. A case that fails (infeasible
+constraints, a solver failure) is stored with its reason and does not stop
+the others. The table is built from the stored cases in plan order, so it is
+the same whatever the executor and the number of workers.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from functools import lru_cache
+from itertools import product
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from ._atomic import atomic_write_text, claim_outputs
+from .errors import InfeasibleError, ProblemError, SolverError, SpineDesignError
+from .problem import ProblemSpec, problem_from_dict
+
+log = logging.getLogger(__name__)
+
+#: Settings applied after the fit, so cases that differ only in them share a search.
+_POST_FIT = ("constraints.max_joints", "search.tolerance_pct")
+_POST_FIT_PAPER = _POST_FIT + ("constraints.min_link_mm",)
+
+SWEEP_FILES = ("sweep.csv", "sweep.json", "error_vs_joints.png", "pareto.png", "heatmap.png")
+
+
+# --------------------------------------------------------------------------- #
+# Axes and their values
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class Axis:
+    """One swept setting: a dotted problem key (or ``subject``) and its values."""
+
+    key: str
+    values: tuple
+
+    @property
+    def column(self) -> str:
+        return self.key.rsplit(".", 1)[-1]
+
+
+def parse_values(text: str, option: str, integer: bool = False) -> tuple:
+    """``A..B`` (integers A to B), ``A:B:STEP`` (inclusive), ``x,y,z`` or one
+    value, as numbers."""
+    text = str(text).strip()
+    try:
+        if ".." in text and integer:
+            a, b = (int(v) for v in text.split(".."))
+            values = tuple(range(a, b + 1))
+        elif ":" in text:
+            a, b, step = (float(v) for v in text.split(":"))
+            if step <= 0 or b < a:
+                raise ValueError
+            n = int(np.floor((b - a) / step + 1e-9)) + 1
+            values = tuple(float(round(a + k * step, 9)) for k in range(n))
+        else:
+            values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ProblemError(f"{option} {text!r}: expected A..B, A:B:STEP (inclusive) or a list x,y,z") from None
+    if integer:
+        if any(v != int(v) for v in values):
+            raise ProblemError(f"{option} {text!r}: expected whole numbers")
+        values = tuple(int(v) for v in values)
+    if not values:
+        raise ProblemError(f"{option} {text!r}: no values")
+    return values
+
+
+def parse_ranges(text: str, option: str = "--joint-range") -> tuple:
+    """``LO,HI;LO,HI;...`` in degrees."""
+    out = []
+    for part in str(text).split(";"):
+        try:
+            lo, hi = (float(v) for v in part.split(","))
+        except ValueError:
+            raise ProblemError(f"{option} {text!r}: expected LO,HI;LO,HI;... in degrees") from None
+        out.append([lo, hi])
+    return tuple(out)
+
+
+def axes_from_table(table: dict[str, Any], where: str) -> list[Axis]:
+    """A problem file's ``[sweep]`` table: dotted key -> list, or a range string."""
+    axes = []
+    for key, value in table.items():
+        option = f"{where}: sweep.{key}"
+        if isinstance(value, str):
+            if key == "constraints.joint_range_deg":
+                values = parse_ranges(value, option)
+            else:
+                values = parse_values(value, option, integer=key == "constraints.max_joints")
+        elif isinstance(value, list) and value:
+            values = tuple(value)
+        else:
+            raise ProblemError(f"{option}: expected a list of values or a range string")
+        axes.append(Axis(key, values))
+    return axes
+
+
+# --------------------------------------------------------------------------- #
+# Cases and units
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class Case:
+    """One combination: its index in the plan, id, swept values and problem."""
+
+    index: int
+    id: str
+    params: dict
+    raw: dict
+
+
+@dataclass(frozen=True)
+class Unit:
+    """Cases that share one search; ``raw`` is the problem searched."""
+
+    key: str
+    raw: dict
+    cases: tuple[Case, ...]
+
+
+def _set(raw: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = raw
+    for p in parts[:-1]:
+        if not isinstance(node.get(p), dict):
+            raise ProblemError(f"sweep: {key!r} is not a problem key")
+        node = node[p]
+    if parts[-1] not in node:
+        raise ProblemError(f"sweep: {key!r} is not a problem key")
+    node[parts[-1]] = value
+
+
+def _canonical(raw: dict) -> str:
+    return json.dumps(raw, sort_keys=True, separators=(",", ":"))
+
+
+def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
+    """Every combination of the axes' values, in order, each a validated
+    problem (a bad value ends with one line naming the key)."""
+    base_raw = base.model_dump(mode="json")
+    base_raw["sweep"] = {}
+    subjects = list(dict.fromkeys(t.subject for t in base.trials))
+    cases, seen = [], set()
+    for combo in product(*[a.values for a in axes]):
+        raw = copy.deepcopy(base_raw)
+        params = {}
+        for axis, value in zip(axes, combo):
+            params[axis.key] = value
+            if axis.key == "subject":
+                if value not in subjects:
+                    raise ProblemError(f"sweep subject {value!r}: not a subject of the study")
+                raw["trials"] = [t for t in raw["trials"] if t["subject"] == value]
+                raw["name"] = f"{base_raw['name']}-{value}"
+            else:
+                _set(raw, axis.key, value)
+        shown = ", ".join(f"{k}={v}" for k, v in params.items())
+        spec = problem_from_dict(raw, where=f"sweep case ({shown})")
+        raw = spec.model_dump(mode="json")
+        case_id = hashlib.sha256(_canonical(raw).encode()).hexdigest()[:16]
+        if case_id in seen:
+            continue
+        seen.add(case_id)
+        cases.append(Case(len(cases), case_id, params, raw))
+    return cases
+
+
+def plan_units(cases: list[Case], share: bool = True) -> list[Unit]:
+    """Group the cases that can share one search (see the module docstring)."""
+    groups: dict[str, list[Case]] = {}
+    for case in cases:
+        if not share:
+            groups[case.id] = [case]
+            continue
+        shared = _POST_FIT_PAPER if case.raw["search"]["mode"] == "paper" else _POST_FIT
+        key_raw = copy.deepcopy(case.raw)
+        for key in shared:
+            _set(key_raw, key, None)
+        key_raw["hardware"] = None
+        key_raw["name"] = None
+        key = hashlib.sha256(_canonical(key_raw).encode()).hexdigest()[:16]
+        groups.setdefault(key, []).append(case)
+    units = []
+    for key, members in groups.items():
+        raw = copy.deepcopy(members[0].raw)
+        raw["constraints"]["max_joints"] = max(c.raw["constraints"]["max_joints"] for c in members)
+        raw["constraints"]["min_link_mm"] = min(c.raw["constraints"]["min_link_mm"] for c in members)
+        units.append(Unit(key, raw, tuple(members)))
+    return units
+
+
+# --------------------------------------------------------------------------- #
+# Running one unit (in a worker process)
+# --------------------------------------------------------------------------- #
+_DATA_KEYS = ("markers", "trials", "plane", "reference", "base_dir")
+
+
+@lru_cache(maxsize=8)
+def _loaded(data_json: str):
+    from .problem import load_study
+
+    return load_study(problem_from_dict(json.loads(data_json)))
+
+
+def _study(spec: ProblemSpec):
+    """The study of ``spec``, its data read once per process for every unit that shares it."""
+    raw = spec.model_dump(mode="json")
+    return _loaded(_canonical({k: raw[k] for k in _DATA_KEYS})).with_settings(spec)
+
+
+def run_unit(payload: dict) -> list[dict]:
+    """Search once for a unit and finish each of its cases; every case comes
+    back as a record (ok, infeasible or failed, with the reason)."""
+    from . import api
+
+    t0 = time.perf_counter()
+    cases = payload["cases"]
+    try:
+        study = _study(problem_from_dict(payload["raw"]))
+        result, most = _search_unit(study)
+    except (SpineDesignError, SolverError) as exc:
+        return [_failure(c, exc, time.perf_counter() - t0) for c in cases]
+    except Exception as exc:  # a bug must not stop the other cases; it is recorded with its type
+        return [_failure(c, exc, time.perf_counter() - t0, unexpected=True) for c in cases]
+    search_s = time.perf_counter() - t0
+    out = []
+    for c in cases:
+        t1 = time.perf_counter()
+        try:
+            record = _finish_case(api, study, result, most, c)
+        except (SpineDesignError, SolverError) as exc:
+            record = _failure(c, exc, 0.0)
+        except Exception as exc:
+            record = _failure(c, exc, 0.0, unexpected=True)
+        record["seconds"] = {"unit_search": round(search_s, 3), "case": round(time.perf_counter() - t1, 3)}
+        out.append(record)
+    return out
+
+
+def _search_unit(study):
+    """The unit's search at the most joints its constraints admit."""
+    from dataclasses import replace
+
+    from . import api
+    from .design_search import check_joint_count
+    from .search import max_feasible_joints
+
+    spec = study.spec
+    want = spec.constraints.max_joints
+    if spec.search.mode == "paper":
+        most = min(want, max_feasible_joints(study.reference, spec.constraints.min_link_mm / 1000))
+    else:
+        options = api.design_options(study)
+        most = 0
+        for k in range(want, 0, -1):
+            try:
+                check_joint_count(study.reference, study.marker_names, replace(options, max_joints=k))
+                most = k
+                break
+            except InfeasibleError:
+                continue
+    if most < 1:
+        raise InfeasibleError(f"--min-link {spec.constraints.min_link_mm:g}: not even one joint fits")
+    searched = spec.model_copy(update={"constraints": spec.constraints.model_copy(update={"max_joints": most})})
+    return api.search_study(study.with_settings(searched)), most
+
+
+def _finish_case(api, study, result, most: int, case: dict) -> dict:
+    from .design_search import DesignSearchResult, restrict
+    from .search import rescore
+
+    spec = problem_from_dict(case["raw"])
+    mine = study.with_settings(spec)
+    if isinstance(result, DesignSearchResult):
+        if spec.constraints.max_joints > most:
+            from .design_search import check_joint_count
+            check_joint_count(mine.reference, mine.marker_names, api.design_options(mine))
+        r = restrict(result, spec.constraints.max_joints, spec.search.tolerance_pct / 100)
+    else:
+        r = rescore(result, mine.groups(), mine.marker_names, api.search_options(mine))
+    design = api.dimension(mine, r)
+    record, robot, sizing = api.finish(mine, r, design, api.study_catalog(spec), allow_shortfall=True)
+    return {"id": case["id"], "params": case["params"], "status": "ok", "reason": "",
+            "row": _row(record, robot, sizing, r), "version": __version__}
+
+
+def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = False) -> dict:
+    status = "infeasible" if isinstance(exc, InfeasibleError) else "failed"
+    reason = " ".join(str(exc).split())
+    if unexpected:
+        reason = f"{type(exc).__name__}: {reason}"
+    return {"id": case["id"], "params": case["params"], "status": status, "reason": reason, "row": {},
+            "version": __version__, "seconds": {"unit_search": round(seconds, 3), "case": 0.0}}
+
+
+def _row(record: dict, robot, sizing, result) -> dict:
+    from .hardware import bom_lines
+
+    lines = bom_lines(robot, sizing)
+    hw = sizing.hardware
+    row = {"joints": "+".join(record["joints"]), "n_joints": record["n_joints"], "rms_mm": record["rms_mm"],
+           "max_mm": record["max_mm"], "buildable": bool(sizing.ok),
+           "shortfall": sizing.shortfalls[0] if sizing.shortfalls else "",
+           "active_constraints": ";".join(record.get("active_constraints", [])),
+           "link_lengths_mm": json.dumps(record["link_lengths_mm"]),
+           "mass_kg": round(float(lines["total_mass_kg"].sum()), 4),
+           "payload_kg": round(hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum()), 4),
+           "cost_eur": round(float(lines["total_cost_eur"].sum()), 2)}
+    for n, best in sorted(record["best"].items(), key=lambda kv: int(kv[0])):
+        row[f"rms_mm_at_{n}"] = best["rms_mm"]
+        row[f"joints_at_{n}"] = best["joints"]
+    return row
+
+
+# --------------------------------------------------------------------------- #
+# Executors
+# --------------------------------------------------------------------------- #
+def _payload(unit: Unit, todo: list[Case]) -> dict:
+    return {"key": unit.key, "raw": unit.raw,
+            "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
+
+
+def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: numba's and CasADi's threads do not survive a fork safely
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = [pool.submit(run_unit, p) for p in payloads]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def _dask(payloads: list[dict], workers: int, address: str | None) -> Iterator[list[dict]]:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise ProblemError("--executor dask needs dask.distributed (pip install 'dask[distributed]')") from None
+    cluster = None
+    try:
+        if address:
+            client = Client(address, timeout="10s")
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   host="127.0.0.1")
+            client = Client(cluster)
+    except OSError as exc:
+        raise ProblemError(f"--scheduler {address}: cannot connect ({exc})") from None
+    try:
+        futures = [client.submit(run_unit, p, pure=False, key=f"spinedesign-unit-{p['key']}-{k}")
+                   for k, p in enumerate(payloads)]
+        for f in as_completed(futures):
+            yield f.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- #
+# The sweep
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class SweepOptions:
+    """How to run a sweep."""
+
+    executor: str = "local"  # local | dask
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    scheduler: str | None = None  # tcp://HOST:PORT
+    share: bool = True
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    table: pd.DataFrame
+    cases: tuple[Case, ...]
+    units: int
+    reused: int
+    computed: int
+    failed: int
+    elapsed_s: float
+    written: tuple[Path, ...]
+
+
+def _load_record(path: Path, case_id: str) -> dict | None:
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return record if record.get("id") == case_id else None
+
+
+def run_sweep(cases: list[Case], out: Path, options: SweepOptions = SweepOptions(),
+              progress: Callable[[int, int], None] | None = None, force: bool = False) -> SweepOutcome:
+    """Run every case not stored yet in ``out/cases`` and write the table and plots."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    store = out / "cases"
+    claim_outputs(out, (), force)
+    store.mkdir(parents=True, exist_ok=True)
+    for stale in store.glob(".*.tmp-*"):  # left by a sweep killed while writing
+        stale.unlink()
+    if force:
+        for old in store.glob("*.json"):
+            old.unlink()
+    records = {c.id: r for c in cases if (r := _load_record(store / f"{c.id}.json", c.id)) is not None}
+    reused = len(records)
+    units = plan_units(cases, options.share)
+    payloads = []
+    for unit in units:
+        todo = [c for c in unit.cases if c.id not in records]
+        if todo:
+            payloads.append(_payload(unit, todo))
+    done = reused
+    if progress:
+        progress(done, len(cases))
+    if payloads:
+        if options.executor == "dask" or options.scheduler:
+            stream = _dask(payloads, options.workers, options.scheduler)
+        elif options.executor == "local":
+            stream = _local(payloads, max(1, options.workers))
+        else:
+            raise ProblemError(f"--executor {options.executor!r}: expected local or dask")
+        for batch in stream:
+            for record in batch:
+                atomic_write_text(store / f"{record['id']}.json", json.dumps(record, indent=1) + "\n")
+                records[record["id"]] = record
+                done += 1
+            if progress:
+                progress(done, len(cases))
+    table = sweep_table(cases, records)
+    written = write_sweep_outputs(out, cases, table, units, reused, time.perf_counter() - t0)
+    failed = int((table["status"] != "ok").sum())
+    return SweepOutcome(table, tuple(cases), len(units), reused, len(cases) - reused, failed,
+                        time.perf_counter() - t0, tuple(written))
+
+
+def _param_columns(cases: list[Case]) -> dict[str, str]:
+    keys = list(dict.fromkeys(k for c in cases for k in c.params))
+    names = {}
+    for k in keys:
+        name = "subject" if k == "subject" else k.rsplit(".", 1)[-1]
+        names[k] = k.replace(".", "_") if name in names.values() else name
+    return names
+
+
+def sweep_table(cases: list[Case], records: dict[str, dict]) -> pd.DataFrame:
+    """One row per case, in plan order: its parameters, status and results."""
+    names = _param_columns(cases)
+    rows = []
+    for c in cases:
+        r = records[c.id]
+        row: dict[str, Any] = {"case": c.id}
+        for k, v in c.params.items():
+            if k == "constraints.joint_range_deg":
+                row["joint_lo_deg"], row["joint_hi_deg"] = float(v[0]), float(v[1])
+            else:
+                row[names[k]] = v
+        row["mode"] = c.raw["search"]["mode"]
+        row["status"], row["reason"] = r["status"], r["reason"]
+        row.update(r["row"])
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    for column, dtype in (("n_joints", "Int64"), ("max_joints", "Int64"), ("buildable", "boolean")):
+        if column in table:
+            table[column] = table[column].astype(dtype)
+    ordered = [c for c in table.columns if not c.startswith(("rms_mm_at_", "joints_at_"))]
+    at = sorted((c for c in table.columns if c.startswith(("rms_mm_at_", "joints_at_"))),
+                key=lambda c: (int(c.rsplit("_", 1)[-1]), c.startswith("joints")))
+    return table[ordered + at]
+
+
+def write_sweep_outputs(out: Path, cases: list[Case], table: pd.DataFrame, units: list[Unit], reused: int,
+                        elapsed_s: float) -> list[Path]:
+    """sweep.csv (and sweep.parquet with pyarrow), sweep.json and the plots."""
+    from . import sweep_plots
+
+    written = [atomic_write_text(out / "sweep.csv", table.to_csv(index=False))]
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        from ._atomic import atomic_write
+        written.append(atomic_write(out / "sweep.parquet", lambda tmp: table.to_parquet(tmp, index=False)))
+    axes = list(dict.fromkeys(k for c in cases for k in c.params))
+    written += sweep_plots.write_plots(out, table, axes)
+    summary = {"spinedesign": __version__, "cases": len(cases), "units": len(units),
+               "reused": reused, "computed": len(cases) - reused,
+               "status": {k: int(v) for k, v in table["status"].value_counts().items()},
+               "axes": axes, "case_ids": [c.id for c in cases], "elapsed_s": round(elapsed_s, 3),
+               "shared_work": "cases differing only in max_joints, tolerance, hardware (and, in paper mode, "
+                              "min_link) share one search"}
+    written.append(atomic_write_text(out / "sweep.json", json.dumps(summary, indent=2) + "\n"))
+    return written
