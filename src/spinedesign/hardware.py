@@ -94,13 +94,34 @@ def default_catalog_path() -> Path:
 
 @dataclass(frozen=True)
 class Catalog:
-    """A checked parts catalogue: one table, rows by kind."""
+    """A checked parts catalogue: one table, rows by kind. Lookups are
+    memoised: a sweep sizes many designs from one catalogue."""
 
     path: Path
     table: pd.DataFrame
+    _memo: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def _cached(self, key: tuple, make):
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
 
     def of(self, kind: str) -> pd.DataFrame:
-        return self.table[self.table["kind"] == kind]
+        return self._cached(("of", kind), lambda: self.table[self.table["kind"] == kind])
+
+    def rows(self, kind: str, order: tuple[str, ...]) -> list[pd.Series]:
+        """The parts of a kind as rows, sorted by ``order``."""
+        return self._cached(("rows", kind, order),
+                            lambda: [r for _, r in self.of(kind).sort_values(list(order)).iterrows()])
+
+    def smallest(self, kind: str, column: str, at_least: float) -> pd.Series | None:
+        """The part of a kind with the smallest ``column`` >= ``at_least`` (then the cheapest)."""
+        return self._cached(("smallest", kind, column, at_least), lambda: _smallest(self.of(kind), column, at_least))
+
+    def per_joint_kg(self, kinds: tuple[str, ...]) -> float:
+        """Mass of the parts of these kinds that every joint takes."""
+        return self._cached(("kg", kinds), lambda: sum(float(r.unit_mass_kg * r.qty_per_joint) for k in kinds
+                                                       for r in self.of(k).itertuples()))
 
 
 def load_catalog(path: str | Path | None = None) -> Catalog:
@@ -174,9 +195,8 @@ def structure_masses(robot: RobotDesign, catalog: Catalog, hw: HardwareSpec,
     """Every mass the spine carries: links, skin, modules, actuator sets
     (``actuator_kg`` per joint), head and arms."""
     ext = catalog.of("extrusion").iloc[0]
-    module_kg = sum(float(r.unit_mass_kg * r.qty_per_joint) for k in _MODULE_KINDS for r in catalog.of(k).itertuples())
-    on_joint_kg = sum(float(r.unit_mass_kg * r.qty_per_joint) for k in ("fitting", "fastener")
-                      for r in catalog.of(k).itertuples())
+    module_kg = catalog.per_joint_kg(_MODULE_KINDS)
+    on_joint_kg = catalog.per_joint_kg(("fitting", "fastener"))
     cuts = cut_lengths_m(robot, hw)
     masses = []
     for a, (start, end, p0, p1) in enumerate(robot.link_ends):
@@ -371,14 +391,13 @@ def _size_joint(name: str, site: str, need: _Need, catalog: Catalog, hw: Hardwar
         lim = MAX_LEVER_ANGLE_RAD
         need = _Need(max(need.lo, -lim), min(need.hi, lim), np.clip(need.q, -lim, lim), need.qdot, need.gravity,
                      need.upper_link_m)
-    levers = [lv for _, lv in catalog.of("lever").sort_values(["lever_arm_mm", "part"]).iterrows()]
+    levers = catalog.rows("lever", ("lever_arm_mm", "part"))
     fitting = [lv for lv in levers
                if lv.lever_arm_mm / 1000 <= need.upper_link_m - hw.module_allowance_mm / 1000 + 1e-9]
-    cylinders = [c for _, c in catalog.of("cylinder").sort_values(["bore_mm", "stroke_mm", "part"]).iterrows()
+    cylinders = [c for c in catalog.rows("cylinder", ("bore_mm", "stroke_mm", "part"))
                  if c.max_pressure_mpa >= hw.pressure_mpa]
-    guides, dampers = catalog.of("guide"), catalog.of("damper")
-    travel = {float(c.stroke_mm): (_smallest(guides, "travel_mm", float(c.stroke_mm)),
-                                   _smallest(dampers, "travel_mm", float(c.stroke_mm))) for c in cylinders}
+    travel = {float(c.stroke_mm): (catalog.smallest("guide", "travel_mm", float(c.stroke_mm)),
+                                   catalog.smallest("damper", "travel_mm", float(c.stroke_mm))) for c in cylinders}
     options = [_option(need, lever, cyl, *travel[float(cyl.stroke_mm)], hw)
                for lever in (fitting or levers[:1]) for cyl in cylinders]
     if not options:

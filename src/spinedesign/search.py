@@ -288,12 +288,15 @@ def _verified(score: StructureScore, groups: list[Group], names, reference, opti
 
 
 def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
-            options: SearchOptions) -> SearchResult:
+            options: SearchOptions, verified_cache: dict | None = None) -> SearchResult:
     """The search as if run with ``options`` (a smaller or equal max_joints,
     any min_link_m and tolerance; the same joint range and solver): the fits
     do not depend on the minimum link, so feasibility is flagged again from
     each structure's joint spacing, the best per count picked again, and any
-    new contender verified as :func:`search_structures` would."""
+    new contender verified as :func:`search_structures` would.
+    ``verified_cache`` (structure -> verified score) saves verifying a
+    structure again for another minimum link of the same search."""
+    cache = {} if verified_cache is None else verified_cache
     most = check_feasible(result.reference, names, options)
     scores = [replace(s, feasible=bool(s.shortest_link_m >= options.min_link_m - 1e-12))
               for s in result.scores if s.n_joints <= options.max_joints]
@@ -301,8 +304,10 @@ def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
     if options.verify_best:
         contenders = [s for s in scores if s.feasible and
                       s.fit.sse_m2 <= best[s.n_joints].fit.sse_m2 * (1 + options.verify_margin)]
-        verified = {s.structure: s if s.verified else _verified(s, groups, names, result.reference, options)
-                    for s in contenders}
+        for s in contenders:
+            if not s.verified and s.structure not in cache:
+                cache[s.structure] = _verified(s, groups, names, result.reference, options)
+        verified = {s.structure: s if s.verified else cache[s.structure] for s in contenders}
         scores = [verified.get(s.structure, s) for s in scores]
         best = _best_per_count(scores)
     chosen = choose_design(best, options.tolerance)

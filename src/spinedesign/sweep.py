@@ -254,10 +254,11 @@ def run_unit(payload: dict) -> list[dict]:
         return [_failure(c, exc, time.perf_counter() - t0, unexpected=True) for c in cases]
     search_s = time.perf_counter() - t0
     out = []
+    shared: dict = {}  # verified structures and catalogues, reused by the unit's cases
     for c in cases:
         t1 = time.perf_counter()
         try:
-            record = _finish_case(api, study, result, most, c)
+            record = _finish_case(api, study, result, most, c, shared)
         except (SpineDesignError, SolverError) as exc:
             record = _failure(c, exc, 0.0)
         except Exception as exc:
@@ -295,7 +296,7 @@ def _search_unit(study):
     return api.search_study(study.with_settings(searched)), most
 
 
-def _finish_case(api, study, result, most: int, case: dict) -> dict:
+def _finish_case(api, study, result, most: int, case: dict, shared: dict) -> dict:
     from .design_search import DesignSearchResult, restrict
     from .search import rescore
 
@@ -307,9 +308,13 @@ def _finish_case(api, study, result, most: int, case: dict) -> dict:
             check_joint_count(mine.reference, mine.marker_names, api.design_options(mine))
         r = restrict(result, spec.constraints.max_joints, spec.search.tolerance_pct / 100)
     else:
-        r = rescore(result, mine.groups(), mine.marker_names, api.search_options(mine))
+        r = rescore(result, mine.groups(), mine.marker_names, api.search_options(mine),
+                    shared.setdefault("verified", {}))
     design = api.dimension(mine, r)
-    record, robot, sizing = api.finish(mine, r, design, api.study_catalog(spec), allow_shortfall=True)
+    catalogs = shared.setdefault("catalogs", {})
+    if spec.hardware.catalog not in catalogs:
+        catalogs[spec.hardware.catalog] = api.study_catalog(spec)
+    record, robot, sizing = api.finish(mine, r, design, catalogs[spec.hardware.catalog], allow_shortfall=True)
     return {"id": case["id"], "params": case["params"], "status": "ok", "reason": "",
             "row": _row(record, robot, sizing, r), "version": __version__}
 
@@ -350,13 +355,25 @@ def _payload(unit: Unit, todo: list[Case]) -> dict:
             "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
 
 
+def _worker_init(threads: int) -> None:
+    """Share the cores among the workers: each search's compiled kernels run
+    on ``threads`` threads (the per-frame solves are independent, so the
+    results do not depend on it)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
 def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: numba's and CasADi's threads do not survive a fork safely
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    workers = min(workers, len(payloads))
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(threads,)) as pool:
         futures = [pool.submit(run_unit, p) for p in payloads]
         for f in as_completed(futures):
             yield f.result()
