@@ -2,6 +2,7 @@
 
     python benchmarks/bench_sweep.py            # paper mode, about 5 minutes
     python benchmarks/bench_sweep.py --design   # also a design-mode sweep (about 10 more)
+    python benchmarks/bench_sweep.py --design-only
 
 Cases: --max-joints 1..4 x --min-link 60:140:20 x --joint-range
 "-3,17;-5,20;-10,30" = 60 cases (paper mode). Measured in one run:
@@ -61,6 +62,8 @@ def _baseline(cases, work: Path, mode: str) -> float:
 
 
 def measure(mode: str, work: Path) -> dict:
+    work = work / mode
+    work.mkdir()
     overrides = api.Overrides(mode=mode)
     cases = plan_cases(api.build_problem([], overrides), _axes(mode == "design"))
     api.optimize(api.build_problem([], api.Overrides(mode=mode, max_joints=1)), work / "warm")  # compile caches
@@ -86,16 +89,16 @@ def measure(mode: str, work: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--design", action="store_true", help="also a design-mode sweep")
+    parser.add_argument("--design-only", action="store_true", help="only the design-mode sweep")
     args = parser.parse_args()
     OUT.mkdir(exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bench-sweep-", dir=OUT))
+    modes = ["design"] if args.design_only else ["paper"] + (["design"] if args.design else [])
     try:
-        results = [measure("paper", work)]
-        if args.design:
-            results.append(measure("design", work))
+        results = [measure(mode, work) for mode in modes]
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    (OUT / "sweep.json").write_text(json.dumps(results, indent=2) + "\n")
+    (OUT / ("sweep_design.json" if args.design_only else "sweep.json")).write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps(results, indent=2))
 
 

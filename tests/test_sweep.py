@@ -125,7 +125,7 @@ def test_every_executor_gives_the_same_table(paper_sweep, tmp_path):
     cases, out, _ = paper_sweep
     one = run_sweep(cases, tmp_path / "one", SweepOptions(workers=1))
     unshared = run_sweep(cases, tmp_path / "unshared", SweepOptions(workers=2, share=False))
-    distributed = pytest.importorskip("distributed")
+    import distributed
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:
         dask = run_sweep(cases, tmp_path / "dask", SweepOptions(executor="dask", scheduler=cluster.scheduler_address))
