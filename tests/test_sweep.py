@@ -160,6 +160,14 @@ def test_pareto_front_is_the_non_dominated_points():
     assert sorted(pareto_front(pts).tolist()) == [0, 1, 4, 5]
 
 
+def test_too_many_joints_fail_alone(tmp_path):
+    """A joint count beyond the markers is infeasible on its own; the shared
+    search still serves the counts that fit."""
+    outcome = run_sweep(_cases([Axis("constraints.max_joints", (1, 9))]), tmp_path / "j", SweepOptions(workers=1))
+    assert outcome.table.status.tolist() == ["ok", "infeasible"]
+    assert "9 markers give only 8" in outcome.table.reason.iloc[1]
+
+
 def test_a_failing_case_is_recorded_and_the_others_finish(tmp_path):
     axes = [Axis("constraints.max_joints", (1, 2)), Axis("hardware.catalog", (None, str(tmp_path / "none.csv")))]
     outcome = run_sweep(_cases(axes), tmp_path / "f", SweepOptions(workers=1))

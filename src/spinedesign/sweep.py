@@ -279,7 +279,8 @@ def _search_unit(study):
     spec = study.spec
     want = spec.constraints.max_joints
     if spec.search.mode == "paper":
-        most = min(want, max_feasible_joints(study.reference, spec.constraints.min_link_mm / 1000))
+        most = min(want, len(study.marker_names) - 1,
+                   max_feasible_joints(study.reference, spec.constraints.min_link_mm / 1000))
     else:
         options = api.design_options(study)
         most = 0
