@@ -50,7 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     pl = planted_chain(9, (0, 3, 6), n_frames=args.frames, noise_m=0.001, range_deg=(-3.0, 17.0))
     data = FitData(pl.xy, pl.trial_of_frame, pl.motions)
     reference, names = pl.chain.shape, pl.names
-    subjects = tuple("S1" for _ in pl.motions)
     n_markers = len(reference)
 
     t0 = time.perf_counter()

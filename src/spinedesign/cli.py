@@ -368,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         _error("aborted")
         return 130
     except typer.TyperException as exc:  # usage errors: unknown option, bad value
-        message = getattr(exc, "format_message", lambda: str(exc))()
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         if type(exc).__name__ == "NoArgsIsHelpError" or not message.strip():
             return 0  # the help is printed already
         _error(message)
