@@ -160,6 +160,13 @@ def test_pareto_front_is_the_non_dominated_points():
     assert sorted(pareto_front(pts).tolist()) == [0, 1, 4, 5]
 
 
+def test_workers_warnings_are_reported_once(tmp_path):
+    axes = [Axis("constraints.max_joints", (1, 2)), Axis("plane.planarity_warn_mm", (0.1,))]
+    outcome = run_sweep(_cases(axes), tmp_path / "w", SweepOptions(workers=1))
+    assert outcome.warnings and all("out of the sagittal plane" in w for w in outcome.warnings)
+    assert len(outcome.warnings) == len(set(outcome.warnings))
+
+
 def test_too_many_joints_fail_alone(tmp_path):
     """A joint count beyond the markers is infeasible on its own; the shared
     search still serves the counts that fit."""

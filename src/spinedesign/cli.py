@@ -281,6 +281,8 @@ def sweep(
     out_console.print(f"sweep: {len(o.cases)} cases in {searches}; {o.reused} already done, "
                       f"{o.computed} computed in {o.elapsed_s:.1f} s; "
                       + ", ".join(f"{v} {k}" for k, v in sorted(status.items())))
+    for text in o.warnings[:10]:
+        err_console.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
     for row in o.table[o.table.status != "ok"].head(5).itertuples():
         err_console.print(f"[yellow]warning:[/] case {row.case}: {row.status}: {row.reason}", highlight=False,
                           soft_wrap=True)

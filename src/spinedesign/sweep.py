@@ -238,9 +238,39 @@ def _study(spec: ProblemSpec):
     return _loaded(_canonical({k: raw[k] for k in _DATA_KEYS})).with_settings(spec)
 
 
+class _Collect(logging.Handler):
+    """Keeps a worker's warnings (a data file's planarity, say) for the
+    records, so that the sweep reports each once instead of every worker
+    printing its own."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
 def run_unit(payload: dict) -> list[dict]:
     """Search once for a unit and finish each of its cases; every case comes
-    back as a record (ok, infeasible or failed, with the reason)."""
+    back as a record (ok, infeasible or failed, with the reason, and the
+    warnings raised on the way)."""
+    root = logging.getLogger("spinedesign")
+    handler, propagate = _Collect(), root.propagate
+    root.addHandler(handler)
+    root.propagate = False
+    try:
+        records = _run_unit(payload)
+    finally:
+        root.removeHandler(handler)
+        root.propagate = propagate
+    warnings = list(dict.fromkeys(handler.messages))
+    for r in records:
+        r["warnings"] = warnings
+    return records
+
+
+def _run_unit(payload: dict) -> list[dict]:
     from . import api
 
     t0 = time.perf_counter()
@@ -429,6 +459,7 @@ class SweepOutcome:
     failed: int
     elapsed_s: float
     written: tuple[Path, ...]
+    warnings: tuple[str, ...] = ()
 
 
 def _load_record(path: Path, case_id: str) -> dict | None:
@@ -480,8 +511,9 @@ def run_sweep(cases: list[Case], out: Path, options: SweepOptions = SweepOptions
     table = sweep_table(cases, records)
     written = write_sweep_outputs(out, cases, table, units, reused, time.perf_counter() - t0)
     failed = int((table["status"] != "ok").sum())
+    warnings = tuple(dict.fromkeys(w for c in cases for w in records[c.id].get("warnings", [])))
     return SweepOutcome(table, tuple(cases), len(units), reused, len(cases) - reused, failed,
-                        time.perf_counter() - t0, tuple(written))
+                        time.perf_counter() - t0, tuple(written), warnings)
 
 
 def _param_columns(cases: list[Case]) -> dict[str, str]:
