@@ -18,10 +18,12 @@ import pytest
 
 from _cli import one_line_error, run
 from spinedesign.errors import DataError, SizingError
-from spinedesign.export import EXPORT_FILES, write_trc
+from spinedesign.export import EXPORT_FILES
 from spinedesign.hardware import (PointMass, cylinder_forces_n, default_catalog_path, gravity_torque, load_catalog,
                                   size_robot)
+from spinedesign.io import write_trc
 from spinedesign.problem import load_study, problem_from_dict
+from spinedesign.trial import Trial
 from spinedesign.robot import load_design
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -303,7 +305,9 @@ def test_opensim_inverse_kinematics_matches_the_design_error(robot, made, tmp_pa
     trial = study.trials[0]
     assert not np.isnan(trial.xy).any()  # the RMS below counts every sample
     trc = tmp_path / "markers.trc"
-    write_trc(trc, trial.xy - robot.origin, study.marker_names, trial.trial.rate_hz)
+    xy = trial.xy - robot.origin  # the robot's frame: base marker at the origin, y up as in OpenSim
+    positions = np.concatenate([xy, np.zeros(xy.shape[:2] + (1,))], axis=2)
+    write_trc(trc, Trial(trial.name, study.marker_names, positions, trial.trial.rate_hz), units="m")
     design_rms = robot.record["trial_rms_mm"][trial.name]
     (tmp_path / "clamped").mkdir()
     (tmp_path / "free").mkdir()

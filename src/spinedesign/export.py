@@ -6,7 +6,6 @@
   the virtual markers (fixed frames in URDF, sites in MJCF, markers in OpenSim).
 * ``trajectories/<trial>.csv``: time, joint angles and rod positions, so the
   prototype can replay each fitted motion.
-* ``markers.trc``-style files of measured data for OpenSim (:func:`write_trc`).
 
 Frames. URDF and MJCF use z up: the sagittal (x forward, y up) point
 ``(x, y)`` is ``(x, 0, y)`` and flexion is a positive turn about +y.
@@ -311,25 +310,6 @@ def trajectory_table(robot: RobotDesign, sizing: Sizing, trial: int) -> pd.DataF
 
 def trajectory_file_name(trial: str) -> str:
     return f"{_safe(trial)}.csv"
-
-
-def write_trc(path: Path, xy: np.ndarray, names: tuple[str, ...], rate_hz: float) -> None:
-    """Sagittal marker data (T, M, 2), metres, as an OpenSim TRC file (y up,
-    z = 0; missing samples left blank)."""
-    t, m = xy.shape[0], xy.shape[1]
-    head = [f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
-            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-            f"{rate_hz:g}\t{rate_hz:g}\t{t}\t{m}\tm\t{rate_hz:g}\t1\t{t}",
-            "Frame#\tTime\t" + "\t\t\t".join(_safe(n) for n in names),
-            "\t\t" + "\t".join(f"X{k + 1}\tY{k + 1}\tZ{k + 1}" for k in range(m))]
-    lines = head + [""]
-    for k in range(t):
-        cells = [str(k + 1), f"{k / rate_hz:.6f}"]
-        for i in range(m):
-            x, y = xy[k, i]
-            cells += ["", "", ""] if not (np.isfinite(x) and np.isfinite(y)) else [f"{x:.8f}", f"{y:.8f}", "0"]
-        lines.append("\t".join(cells))
-    path.write_text("\n".join(lines) + "\n")
 
 
 # --------------------------------------------------------------------------- #
