@@ -14,7 +14,8 @@ from .design import Design, check_design, make_design, make_free_design
 from .design_fit import DesignOptions, fit_design
 from .design_search import DesignSearchOptions, DesignSearchResult, search_designs
 from .errors import OutputError, ProblemError, SizingError
-from .export import EXPORT_KINDS, check_export_targets, export_names, write_exports
+from ._atomic import claim_outputs
+from .export import EXPORT_KINDS, export_names, write_exports
 from .hardware import Catalog, Sizing, load_catalog, size_robot
 from .fit import SolverOptions
 from .io import read_trial, summarize
@@ -150,6 +151,12 @@ def design_options(study: Study) -> DesignSearchOptions:
                                verify=s.verify)
 
 
+def speed_rate(study: Study) -> float | None:
+    """The sampling rate a joint-speed limit needs, or None without a limit
+    (Study.rate_hz refuses trials of different rates, so only ask it then)."""
+    return study.rate_hz if study.constraints.max_speed_rad_s is not None else None
+
+
 def parse_joints(text: str, names: tuple[str, ...]) -> Structure:
     """``--joints A+B+C``: each name is the top marker of the link below a
     joint (as ``design.json`` lists them), bottom to top."""
@@ -176,7 +183,7 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     ``results/<study>/``)."""
     out = Path(out) if out is not None else Path("results") / spec.name
     check_output_dir(out, force)
-    check_export_targets(out, export_names(["all"]), force)
+    claim_outputs(out, export_names(["all"]), force)
     catalog = study_catalog(spec)
     study = load_study(spec)
     result = search_study(study, progress)
@@ -204,7 +211,7 @@ def search_study(study: Study, progress: Callable[[int, int], None] | None = Non
         return search_structures(study.groups(), study.marker_names, search_options(study), progress)
     options = design_options(study)
     data, owner = study.pooled()
-    rate = study.rate_hz if options.design.max_speed_rad_s is not None else None
+    rate = speed_rate(study)
     fixed = parse_joints(study.spec.search.joints, study.marker_names) if study.spec.search.joints else None
     result = search_designs(data, owner, study.subjects, study.reference, study.marker_names, options, progress,
                             structures=(fixed,) if fixed else None, rate_hz=rate)
@@ -216,11 +223,9 @@ def search_study(study: Study, progress: Callable[[int, int], None] | None = Non
 def dimension(study: Study, result) -> Design:
     """The chosen structure of a search as a dimensioned design."""
     if isinstance(result, DesignSearchResult):
-        options = design_options(study)
-        rate = study.rate_hz if options.design.max_speed_rad_s is not None else None
         data, _ = study.pooled()
-        return make_free_design(result.chosen, study.marker_names, study.reference, options.design, rate,
-                                data.trial_of_frame)
+        return make_free_design(result.chosen, study.marker_names, study.reference, design_options(study).design,
+                                speed_rate(study), data.trial_of_frame)
     o = result.options
     return make_design(result.chosen, study.marker_names, result.reference, (o.joint_lo_rad, o.joint_hi_rad),
                        o.min_link_m)
@@ -304,7 +309,7 @@ def export(kind: str, design_path: Path, out: Path | None = None, force: bool = 
         raise ProblemError(f"export kind {kind!r}: expected one of {', '.join(EXPORT_KINDS)}")
     robot = load_design(design_path)
     out = Path(out) if out is not None else Path(design_path).parent
-    check_export_targets(out, export_names([kind]), force)
+    claim_outputs(out, export_names([kind]), force)
     cat = load_catalog(catalog if catalog is not None else robot.hardware.catalog)
     sizing = sized(robot, cat, allow_shortfall)
     try:

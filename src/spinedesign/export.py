@@ -402,23 +402,16 @@ def _write_xlsx(path: Path, sheets: dict[str, pd.DataFrame]) -> None:
     raw.unlink()
 
 
-def check_export_targets(out: Path, names: list[str], force: bool) -> None:
-    """Fail before any work if an output exists and ``force`` is not set."""
-    from ._atomic import claim_outputs
-
-    claim_outputs(out, names, force)
-
-
 def write_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[str, ...], out: Path,
                   force: bool = False) -> list[Path]:
     """Render ``kinds`` into a scratch folder beside ``out``, then move each
     file in with ``os.replace``: nothing is ever half-written."""
     import shutil
 
-    from ._atomic import move_into, scratch_folder
+    from ._atomic import claim_outputs, move_into, scratch_folder
 
     names = export_names(kinds)
-    check_export_targets(out, names, force)
+    claim_outputs(out, names, force)
     out.mkdir(parents=True, exist_ok=True)
     scratch = scratch_folder(out, "export")
     try:

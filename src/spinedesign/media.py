@@ -118,7 +118,7 @@ class ModelMotion:
 def model_motions(robot: RobotDesign, study: Study) -> list[ModelMotion]:
     """The best model at each joint count, refitted from its recorded
     geometry, and the original motion."""
-    from .api import design_options, parse_joints, search_options
+    from .api import design_options, parse_joints, search_options, speed_rate
     from .design_fit import fit_design
     from .fit import fit_chains
 
@@ -133,8 +133,7 @@ def model_motions(robot: RobotDesign, study: Study) -> list[ModelMotion]:
             data, _ = study.pooled()
             rest = study.reference
             start = Chain(structure, np.asarray(entry["centres_mm"]) / 1000 + rest[0], rest)
-            rate = study.rate_hz if options.max_speed_rad_s is not None else None
-            fit = fit_design(structure, data, rest, options, starts=(start,), rate_hz=rate)
+            fit = fit_design(structure, data, rest, options, starts=(start,), rate_hz=speed_rate(study))
             p = forward(fit.chain, fit.q)
             xy = {name: p[data.trial_of_frame == k] for k, name in enumerate(data.trial_names)}
         else:
