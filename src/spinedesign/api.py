@@ -269,25 +269,21 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
     """Plan every case of a sweep (the problem's ``[sweep]`` table, then the
     axes given here, which win on the same key) and run the ones not stored
     yet (default folder ``results/<study>-sweep/``)."""
-    from .sweep import Axis, SweepOptions, axes_from_table, parse_ranges, parse_values, plan_cases, run_sweep
+    from .sweep import AXIS_OPTIONS, Axis, SweepOptions, axes_from_table, parse_axis, plan_cases, run_sweep
 
     spec = build_problem(inputs, overrides)
     chosen = {a.key: a for a in axes_from_table(spec.sweep, "problem")}
     for key, text in axes.items():
-        if text is None:
-            continue
-        option = "--" + key.rsplit(".", 1)[-1].replace("_mm", "").replace("_deg", "").replace("_pct", "").replace(
-            "_", "-")
-        if key == "constraints.joint_range_deg":
-            chosen[key] = Axis(key, parse_ranges(text, option))
-        else:
-            chosen[key] = Axis(key, parse_values(text, option, integer=key == "constraints.max_joints"))
+        if text is not None:
+            chosen[key] = parse_axis(key, text, AXIS_OPTIONS[key])
     if subjects not in ("all", "each"):
         raise ProblemError(f"--subjects {subjects!r}: expected each or all")
     if subjects == "each":
         chosen["subject"] = Axis("subject", tuple(dict.fromkeys(t.subject for t in spec.trials)))
-    if spec.search.per_subject or spec.search.verify and spec.search.mode == "paper":
+    if spec.search.per_subject:
         raise ProblemError("sweep: --per-subject is not swept; use --subjects each")
+    if spec.search.mode == "paper" and (spec.search.joints or spec.search.verify):
+        raise ProblemError("--joints and --verify need --mode design")
     cases = plan_cases(spec, list(chosen.values()))
     out = Path(out) if out is not None else Path("results") / f"{spec.name}-sweep"
     return run_sweep(cases, out, options or SweepOptions(), progress, force)

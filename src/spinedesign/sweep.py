@@ -109,21 +109,31 @@ def parse_ranges(text: str, option: str = "--joint-range") -> tuple:
     return tuple(out)
 
 
+#: The command line's sweep options and the problem keys they sweep.
+AXIS_OPTIONS = {"constraints.max_joints": "--max-joints", "constraints.min_link_mm": "--min-link",
+                "constraints.joint_range_deg": "--joint-range", "constraints.max_depth_mm": "--max-depth",
+                "search.tolerance_pct": "--tolerance"}
+
+
+def parse_axis(key: str, text: str, option: str) -> Axis:
+    """An axis written as text: joint ranges ``LO,HI;...``, joint counts as
+    whole numbers, anything else as numbers (see :func:`parse_values`)."""
+    if key == "constraints.joint_range_deg":
+        return Axis(key, parse_ranges(text, option))
+    return Axis(key, parse_values(text, option, integer=key == "constraints.max_joints"))
+
+
 def axes_from_table(table: dict[str, Any], where: str) -> list[Axis]:
     """A problem file's ``[sweep]`` table: dotted key -> list, or a range string."""
     axes = []
     for key, value in table.items():
         option = f"{where}: sweep.{key}"
         if isinstance(value, str):
-            if key == "constraints.joint_range_deg":
-                values = parse_ranges(value, option)
-            else:
-                values = parse_values(value, option, integer=key == "constraints.max_joints")
+            axes.append(parse_axis(key, value, option))
         elif isinstance(value, list) and value:
-            values = tuple(value)
+            axes.append(Axis(key, tuple(value)))
         else:
             raise ProblemError(f"{option}: expected a list of values or a range string")
-        axes.append(Axis(key, values))
     return axes
 
 
