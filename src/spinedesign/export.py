@@ -31,6 +31,7 @@ import pandas as pd
 
 from .hardware import Sizing, cut_lengths_m
 from .robot import RobotDesign
+from .spec import PLOT_FILES
 
 _EXTRUSION_SIDE_M = 0.02  # 20x20 T-slot
 _INERTIA_FLOOR = 1e-7  # kg m^2 on each principal axis, keeps every body's inertia positive definite
@@ -38,8 +39,8 @@ _INERTIA_FLOOR = 1e-7  # kg m^2 on each principal axis, keeps every body's inert
 
 @dataclass(frozen=True)
 class BodyMass:
-    """One body's mass, centre of mass (body frame, sagittal, m) and
-    sagittal-plane rod lengths for its inertia."""
+    """One body's mass (kg), centre of mass (body frame, sagittal, m) and
+    inertia about it (kg m^2, in the z-up axes)."""
 
     kg: float
     com: np.ndarray  # (2,)
@@ -317,8 +318,7 @@ def trajectory_file_name(trial: str) -> str:
 # --------------------------------------------------------------------------- #
 #: What each export kind writes ("trajectories" is a folder).
 EXPORT_FILES: dict[str, tuple[str, ...]] = {
-    "spec": ("spec.md", "spec.html") + ("spec_error_curve.png", "spec_robot.png", "spec_angles.png",
-                                        "spec_torques.png"),
+    "spec": ("spec.md", "spec.html") + PLOT_FILES,
     "bom": ("bom.csv", "bom.xlsx"),
     "links": ("links.csv",),
     "urdf": ("robot.urdf",),

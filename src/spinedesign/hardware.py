@@ -411,7 +411,7 @@ def _size_joint(name: str, site: str, need: _Need, catalog: Catalog, hw: Hardwar
     if beyond:
         shortfalls.insert(0, f"{reach} goes beyond the +-{np.rad2deg(MAX_LEVER_ANGLE_RAD):g} deg that a lever on a "
                              "slider can drive")
-    return _sizing_of(name, site, best, need, hw, tuple(shortfalls))
+    return _sizing_of(name, site, best, need, tuple(shortfalls))
 
 
 def _closest(name: str, site: str, options: list[dict], fitting: list, need: _Need,
@@ -445,8 +445,7 @@ def _closest(name: str, site: str, options: list[dict], fitting: list, need: _Ne
     return o, out
 
 
-def _sizing_of(name: str, site: str, o: dict, need: _Need, hw: HardwareSpec,
-               shortfalls: tuple[str, ...]) -> JointSizing:
+def _sizing_of(name: str, site: str, o: dict, need: _Need, shortfalls: tuple[str, ...]) -> JointSizing:
     r, stroke = o["r"], float(o["cylinder"].stroke_mm) / 1000
     mid = r * (np.tan(need.lo) + np.tan(need.hi)) / 2
     mech = (float(np.arctan((mid - stroke / 2) / r)), float(np.arctan((mid + stroke / 2) / r)))

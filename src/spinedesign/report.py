@@ -206,7 +206,7 @@ def _sha256(path: Path) -> str | None:
         return None
 
 
-def _trial_angles(study: Study, q: np.ndarray, trial_of_frame: np.ndarray, names: tuple[str, ...]) -> dict:
+def _trial_angles(q: np.ndarray, trial_of_frame: np.ndarray, names: tuple[str, ...]) -> dict:
     return {name: q[trial_of_frame == k] for k, name in enumerate(names)}
 
 
@@ -254,7 +254,7 @@ def design_dict(study: Study, result, design: Design) -> dict:
 def _design_trial_q(study: Study, q: np.ndarray) -> list[np.ndarray]:
     """The pooled fit's angles split into the study's trials (study order)."""
     data, _ = study.pooled()
-    by_name = _trial_angles(study, q, data.trial_of_frame, data.trial_names)
+    by_name = _trial_angles(q, data.trial_of_frame, data.trial_names)
     return [by_name[t.name] for t in study.trials]
 
 
@@ -263,7 +263,7 @@ def _paper_trial_q(study: Study, fit) -> list[np.ndarray]:
     robot, whose links copy the subjects' mean posture."""
     by_name = {}
     for group, part in zip(study.groups(), fit.parts):
-        by_name.update(_trial_angles(study, part.q, group.data.trial_of_frame, group.data.trial_names))
+        by_name.update(_trial_angles(part.q, group.data.trial_of_frame, group.data.trial_names))
     return [by_name[t.name] for t in study.trials]
 
 

@@ -113,8 +113,8 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
     md += ["## Files", "", "`robot.urdf` (z up), `robot.xml` (MuJoCo, z up), `robot.osim` (OpenSim, y up), "
            "`trajectories/<trial>.csv` (time_s, angles in deg, rod positions in mm from fully retracted), "
            "`bom.csv`, `bom.xlsx`, `links.csv`. Regenerate with `spinedesign export all design.json`.", ""]
-    plots = {"spec_error_curve.png": _error_plot(rec), "spec_robot.png": _robot_plot(robot),
-             "spec_angles.png": _angles_plot(robot), "spec_torques.png": _torque_plot(robot, sizing)}
+    plots = dict(zip(PLOT_FILES, (_error_plot(rec), _robot_plot(robot), _angles_plot(robot),
+                                  _torque_plot(robot, sizing))))
     return SpecSheet("\n".join(md), plots)
 
 

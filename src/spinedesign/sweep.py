@@ -46,13 +46,9 @@ from ._atomic import atomic_write_text, claim_outputs
 from .errors import InfeasibleError, ProblemError, SolverError, SpineDesignError
 from .problem import ProblemSpec, problem_from_dict
 
-log = logging.getLogger(__name__)
-
 #: Settings applied after the fit, so cases that differ only in them share a search.
 _POST_FIT = ("constraints.max_joints", "search.tolerance_pct")
 _POST_FIT_PAPER = _POST_FIT + ("constraints.min_link_mm",)
-
-SWEEP_FILES = ("sweep.csv", "sweep.json", "error_vs_joints.png", "pareto.png", "heatmap.png")
 
 
 # --------------------------------------------------------------------------- #
@@ -357,7 +353,7 @@ def _finish_case(api, study, result, most: int, case: dict, shared: dict) -> dic
         catalogs[spec.hardware.catalog] = api.study_catalog(spec)
     record, robot, sizing = api.finish(mine, r, design, catalogs[spec.hardware.catalog], allow_shortfall=True)
     return {"id": case["id"], "params": case["params"], "status": "ok", "reason": "",
-            "row": _row(record, robot, sizing, r), "version": __version__}
+            "row": _row(record, robot, sizing), "version": __version__}
 
 
 def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = False) -> dict:
@@ -369,7 +365,7 @@ def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = 
             "version": __version__, "seconds": {"unit_search": round(seconds, 3), "case": 0.0}}
 
 
-def _row(record: dict, robot, sizing, result) -> dict:
+def _row(record: dict, robot, sizing) -> dict:
     from .hardware import bom_lines
 
     lines = bom_lines(robot, sizing)
