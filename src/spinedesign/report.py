@@ -8,6 +8,7 @@ outputs are only replaced with ``force``.
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import shutil
@@ -199,6 +200,17 @@ def _robot_block(study: Study, chain, origin: np.ndarray, trial_q: list[np.ndarr
 
 
 def _sha256(path: Path) -> str | None:
+    """The file's SHA-256, read once per version of the file (a sweep records
+    the same recordings for every case)."""
+    try:
+        st = Path(path).stat()
+    except OSError:
+        return None
+    return _sha256_of(str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=256)
+def _sha256_of(path: str, mtime_ns: int, size: int) -> str | None:
     import hashlib
     try:
         return hashlib.sha256(Path(path).read_bytes()).hexdigest()
