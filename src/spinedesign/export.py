@@ -21,17 +21,21 @@ imported beside CasADi, and the tests load every file with its real client
 
 from __future__ import annotations
 
+import datetime
 import re
+import shutil
 import xml.etree.ElementTree as ET
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from .hardware import Sizing, cut_lengths_m
+from ._atomic import claim_outputs, move_into, scratch_folder
+from .hardware import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table
 from .robot import RobotDesign
-from .spec import PLOT_FILES
+from .spec import PLOT_FILES, build_spec, links_table
 
 _EXTRUSION_SIDE_M = 0.02  # 20x20 T-slot
 _INERTIA_FLOOR = 1e-7  # kg m^2 on each principal axis, keeps every body's inertia positive definite
@@ -336,9 +340,6 @@ def export_names(kinds: list[str] | tuple[str, ...]) -> list[str]:
 
 
 def _render(kind: str, robot: RobotDesign, sizing: Sizing, scratch: Path) -> None:
-    from .hardware import bom_lines, bom_summary, joint_table
-    from .spec import build_spec, links_table
-
     if kind == "spec":
         sheet = build_spec(robot, sizing)
         (scratch / "spec.md").write_text(sheet.markdown + "\n", encoding="utf-8")
@@ -381,9 +382,6 @@ def mass_table(robot: RobotDesign, sizing: Sizing) -> pd.DataFrame:
 
 def _write_xlsx(path: Path, sheets: dict[str, pd.DataFrame]) -> None:
     """An .xlsx workbook with fixed timestamps, so that the same design gives the same bytes."""
-    import datetime
-    import zipfile
-
     fixed = datetime.datetime(2000, 1, 1)
     raw = path.with_suffix(".raw.xlsx")
     with pd.ExcelWriter(raw, engine="openpyxl") as writer:
@@ -406,10 +404,6 @@ def write_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[s
                   force: bool = False) -> list[Path]:
     """Render ``kinds`` into a scratch folder beside ``out``, then move each
     file in with ``os.replace``: nothing is ever half-written."""
-    import shutil
-
-    from ._atomic import claim_outputs, move_into, scratch_folder
-
     names = export_names(kinds)
     claim_outputs(out, names, force)
     out.mkdir(parents=True, exist_ok=True)
