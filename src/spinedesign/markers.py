@@ -4,11 +4,16 @@ A spine point is one marker label, or the mean of several
 (``mean(LPSI,RPSI)``), optionally named (``SACR=mean(LPSI,RPSI)``). A spec is
 a comma-separated list of points from the bottom (hip/sacrum) to the top (C7
 or head): ``"SACR=mean(LPSI,RPSI),T10,C7"``.
+
+Labels are taken as written, with only leading and trailing whitespace
+removed: ``"r should,T10"`` is the two points ``r should`` and ``T10``. A label
+(or a name) may be double-quoted so that it can hold commas, ``=``,
+parentheses or outer spaces: ``"a,b"``, ``SACR=mean("l asis","r asis")``,
+``"Skel 1:(L4)"``. A quoted label cannot itself contain a double quote.
 """
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +21,7 @@ import numpy as np
 from .errors import MarkerError
 from .trial import Trial
 
-_POINT = re.compile(r"^(?:(?P<name>[^=(),]+)=)?(?:mean\((?P<labels>[^()]*)\)|(?P<label>[^=(),]+))$")
+_PUNCT = "=(),"
 
 
 @dataclass(frozen=True)
@@ -27,26 +32,31 @@ class SpinePoint:
     labels: tuple[str, ...]
 
 
+class _Malformed(Exception):
+    """A point string that does not follow the grammar (turned into a MarkerError)."""
+
+
 def parse_markers(spec: str | list[str] | tuple[str, ...], option: str = "--markers") -> tuple[SpinePoint, ...]:
     """Parse a marker spec (string or list of point strings), bottom to top.
 
     Raises MarkerError naming ``option`` on a malformed or duplicate entry.
     """
-    items = _split(spec) if isinstance(spec, str) else [str(s).strip() for s in spec]
+    try:
+        items = _split(spec) if isinstance(spec, str) else [str(s).strip() for s in spec]
+    except _Malformed:
+        raise MarkerError(f"{option}: cannot read {spec!r}; a double quote is not closed") from None
     points = []
     for item in items:
-        match = _POINT.match(item.replace(" ", ""))
-        if not match:
-            raise MarkerError(f"{option}: cannot read {item!r}; expected LABEL, mean(A,B) or NAME=mean(A,B)")
-        if match["label"] is not None:
-            labels = (match["label"],)
-        else:
-            labels = tuple(x for x in match["labels"].split(",") if x)
+        try:
+            name, labels, is_mean = _parse_point(item)
+        except _Malformed:
+            raise MarkerError(f"{option}: cannot read {item!r}; expected LABEL, mean(A,B) or NAME=mean(A,B)") from None
+        if is_mean:
             if not labels:
                 raise MarkerError(f"{option}: {item!r} averages no markers")
             if len(set(labels)) != len(labels):
                 raise MarkerError(f"{option}: {item!r} lists a marker twice")
-        name = match["name"] or (labels[0] if len(labels) == 1 else f"mean({','.join(labels)})")
+        name = name or (labels[0] if len(labels) == 1 else f"mean({','.join(labels)})")
         points.append(SpinePoint(name, labels))
     if len(points) < 2:
         raise MarkerError(f"{option}: need at least 2 spine markers, bottom to top (got {len(points)})")
@@ -63,28 +73,92 @@ def parse_markers(spec: str | list[str] | tuple[str, ...], option: str = "--mark
 
 
 def _split(spec: str) -> list[str]:
-    """Split on commas outside parentheses."""
-    out, depth, cur = [], 0, ""
+    """Split on commas outside parentheses and double quotes; strip each item."""
+    out, depth, quoted, cur = [], 0, False, []
     for ch in spec:
-        if ch == "(":
+        if ch == '"':
+            quoted = not quoted
+        elif not quoted and ch == "(":
             depth += 1
-        elif ch == ")":
+        elif not quoted and ch == ")":
             depth -= 1
-        if ch == "," and depth == 0:
-            out.append(cur.strip())
-            cur = ""
+        if ch == "," and depth == 0 and not quoted:
+            out.append("".join(cur).strip())
+            cur = []
         else:
-            cur += ch
-    if cur.strip():
-        out.append(cur.strip())
+            cur.append(ch)
+    if quoted:
+        raise _Malformed
+    last = "".join(cur).strip()
+    if last:
+        out.append(last)
     return out
+
+
+def _tokens(item: str) -> list[tuple[str, str]]:
+    """Tokens of one point: ("word", text) with outer whitespace stripped,
+    ("quoted", text) exactly as written, or (punct, punct) for = ( ) ,"""
+    toks: list[tuple[str, str]] = []
+    i, n = 0, len(item)
+    while i < n:
+        ch = item[i]
+        if ch.isspace():
+            i += 1
+        elif ch == '"':
+            end = item.find('"', i + 1)
+            if end < 0:
+                raise _Malformed
+            toks.append(("quoted", item[i + 1:end]))
+            i = end + 1
+        elif ch in _PUNCT:
+            toks.append((ch, ch))
+            i += 1
+        else:
+            j = i
+            while j < n and item[j] not in _PUNCT and item[j] != '"':
+                j += 1
+            toks.append(("word", item[i:j].strip()))
+            i = j
+    return toks
+
+
+def _parse_point(item: str) -> tuple[str | None, tuple[str, ...], bool]:
+    """(name or None, labels, is_mean) of one point string; raises _Malformed."""
+    toks = _tokens(item)
+
+    def is_label(k: int) -> bool:
+        return k < len(toks) and toks[k][0] in ("word", "quoted") and toks[k][1] != ""
+
+    name = None
+    if len(toks) >= 2 and toks[1][0] == "=":
+        if not is_label(0):
+            raise _Malformed
+        name = toks[0][1]
+        toks = toks[2:]
+    if len(toks) == 1 and is_label(0):
+        return name, (toks[0][1],), False
+    if len(toks) < 3 or toks[0] != ("word", "mean") or toks[1][0] != "(" or toks[-1][0] != ")":
+        raise _Malformed
+    labels: list[str] = []
+    expect_label = True  # empty entries ("mean(A,,B)") are skipped
+    for kind, text in toks[2:-1]:
+        if kind == ",":
+            expect_label = True
+        elif kind in ("word", "quoted") and expect_label:
+            if text:
+                labels.append(text)
+            expect_label = False
+        else:
+            raise _Malformed
+    return name, tuple(labels), True
 
 
 def spine_positions(trial: Trial, points: tuple[SpinePoint, ...]) -> np.ndarray:
     """Lab positions of the spine points, shape (n_frames, M, 3), metres.
 
     A mean is missing (NaN) in a frame where any of its markers is missing.
-    Raises MarkerError for an unknown label or a point never observed.
+    Raises MarkerError for an unknown label, a label that appears more than
+    once in the file (ambiguous) or a point never observed.
     """
     where = trial.source or trial.name
     out = np.empty((trial.n_frames, len(points), 3))
@@ -93,7 +167,7 @@ def spine_positions(trial: Trial, points: tuple[SpinePoint, ...]) -> np.ndarray:
         for lab in p.labels:
             if lab not in trial.labels:
                 raise MarkerError(f"{where}: no marker {lab!r} (has: {_list(trial.labels)})")
-            cols.append(trial.marker(lab))
+            cols.append(trial.marker(lab))  # MarkerError if the label is duplicated
         out[:, k] = np.mean(cols, axis=0)
         if np.isnan(out[:, k]).any(axis=-1).all():
             raise MarkerError(f"{where}: marker {p.name!r} is missing in every frame")
