@@ -18,7 +18,9 @@ the other. A joint is sized when its stroke covers the fitted range, its
 force in each direction covers the peak quasi-static demand (gravity and
 damper) times the safety factor, and its piston speed covers the fitted peak
 speed. A joint that no catalogue choice satisfies is reported with its
-shortfall; nothing is silently passed.
+shortfall; nothing is silently passed. Joint speeds (piston speed, damper
+torque) come from :func:`~spinedesign.robot.joint_speed`: each trial's fitted
+angles low-pass filtered at ``hardware.speed_cutoff_hz``, then differentiated.
 
 The mass model. Extrusion mass per metre times each link's cut length (link
 length minus one module allowance per joint end) and the skin mass per metre
@@ -41,7 +43,7 @@ import pandas as pd
 
 from .errors import DataError
 from .problem import HardwareSpec
-from .robot import RobotDesign
+from .robot import RobotDesign, joint_speed
 
 G = 9.80665  # m/s^2
 
@@ -466,13 +468,22 @@ def actuator_set_kg(s: JointSizing, catalog: Catalog) -> float:
     return sum(float(p.unit_mass_kg) for p in parts if "unit_mass_kg" in p)
 
 
+def trial_speeds(robot: RobotDesign, hw: HardwareSpec | None = None) -> np.ndarray:
+    """Joint speeds over every fitted frame, trials one after another (the
+    rows of :meth:`RobotDesign.all_q`), (T, n), rad/s: each trial filtered and
+    differentiated on its own at ``hw.speed_cutoff_hz`` (the design's
+    hardware settings when ``hw`` is None)."""
+    cutoff = (hw or robot.hardware).speed_cutoff_hz
+    return np.concatenate([joint_speed(m.q, m.rate_hz, cutoff) for m in robot.motions], axis=0)
+
+
 def size_robot(robot: RobotDesign, catalog: Catalog | None = None, hw: HardwareSpec | None = None) -> Sizing:
     """Size every joint's actuator, top joint first (each joint carries the
     actuators above it), over every fitted frame of every trial."""
     catalog = catalog or load_catalog(robot.hardware.catalog)
     hw = hw or robot.hardware
     q = robot.all_q()
-    qdot = np.concatenate([m.speed_rad_s for m in robot.motions], axis=0)
+    qdot = trial_speeds(robot, hw)
     n = robot.n_joints
     act_kg = np.zeros(n)
     sized: list[JointSizing | None] = [None] * n

@@ -104,8 +104,14 @@ class SearchSpec(_Strict):
 
 class HardwareSpec(_Strict):
     """The prototype's hardware settings (Sec. IV): supply pressure, safety
-    factor, payload carried by the spine, and how much of each link the joint
-    modules take. Masses in kg, lengths in mm."""
+    factor, payload carried by the spine, how much of each link the joint
+    modules take, and the low-pass cut-off of the joint speeds the actuators
+    are sized for. Masses in kg, lengths in mm, frequencies in Hz.
+
+    ``speed_cutoff_hz`` is the cut-off of the zero-lag Butterworth filter
+    applied to each trial's fitted angles before they are differentiated
+    (see :func:`spinedesign.robot.joint_speed`); a cut-off at or above a
+    trial's Nyquist frequency leaves that trial unfiltered."""
 
     pressure_mpa: float = Field(default=0.5, gt=0)
     safety_factor: float = Field(default=2.0, ge=1)
@@ -114,6 +120,7 @@ class HardwareSpec(_Strict):
     arms_kg: float = Field(default=1.0, ge=0)
     skin_kg_per_m: float = Field(default=0.5, ge=0)
     module_allowance_mm: float = Field(default=20.0, ge=0)
+    speed_cutoff_hz: float = Field(default=6.0, gt=0)
     catalog: str | None = None
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from scipy.signal import butter, sosfiltfilt
 
 from .chain import Chain, Structure, forward, joint_positions
 from .errors import DataError
@@ -30,6 +31,90 @@ FORMAT_VERSION = 2
 #: Slack for values that design.json rounds (angles to 1e-6 deg, lengths to 0.01 mm).
 _ANGLE_TOL_DEG = 1e-4
 _LENGTH_TOL_MM = 0.02
+
+#: Order of the Butterworth low-pass applied, forward and backward, before joint speeds are differentiated.
+SPEED_FILTER_ORDER = 4
+
+#: A trial with fewer frames than this has no speed estimate: its speeds are 0.
+MIN_SPEED_FRAMES = 4
+
+
+def joint_speed(q: np.ndarray, rate_hz: float, cutoff_hz: float) -> np.ndarray:
+    """Joint speeds of ONE trial, rad/s, shape of ``q`` (n_frames, n_joints).
+
+    ``q`` are the trial's fitted angles (rad, frames at ``rate_hz`` Hz). Each
+    joint's angles are low-pass filtered with a 4th-order Butterworth filter
+    of cut-off ``cutoff_hz`` Hz applied forward and backward (zero lag; the
+    combined response is the filter's squared magnitude, -6 dB at the cut-off,
+    no correction for the two passes), then differentiated by central
+    differences (one-sided at the ends). Never call it on several trials at
+    once: the filter would smear one trial's end into the next one's start.
+
+    Why filter: per-frame fitted angles carry the marker noise (1 mm over a
+    ~100 mm lever is ~0.6 deg), and differencing at 120 Hz turns it into
+    noise of ~50 deg/s RMS, several times the trunk's true speeds. Why 6 Hz
+    (the default of ``hardware.speed_cutoff_hz``): voluntary trunk and spine
+    motion has nearly all its power below a few hertz (the seated motions
+    here, below ~1.5 Hz), and 6 Hz is the cut-off motion analysis commonly
+    uses for such kinematics (Winter, Biomechanics and Motor Control of
+    Human Movement, uses it for gait marker data), so the motion passes
+    nearly unchanged while the noise above 6 Hz, most of the band at
+    100-200 Hz capture rates, is removed.
+
+    Rules:
+
+    * fewer than :data:`MIN_SPEED_FRAMES` frames: zeros (no estimate);
+    * ``cutoff_hz`` at or above the Nyquist frequency ``rate_hz / 2``: no
+      filtering (a low-pass there passes every frequency the samples hold),
+      central differences of the angles as they are;
+    * padding: each end is extended by a point reflection of the trial
+      (``2 a - q``) about ``a``, the end value of a straight line fitted by
+      least squares to the first (last) ``ceil(rate / cutoff)`` frames (one
+      cut-off period, 20 at 120 Hz and 6 Hz; all frames of a shorter trial),
+      so the extension keeps the end's slope but not the noise of its single
+      end sample (scipy's plain odd padding reflects about that sample, and
+      a trial's first and last speeds then come out ~4 times noisier than
+      the rest; with the line, ~1.2 times, at the price of a few deg/s of
+      bias where a trial starts or ends accelerating hard); the pad is ``ceil(3 rate / cutoff)`` frames (three cut-off
+      periods, 60 at 120 Hz and 6 Hz) whatever the trial's length: a trial
+      shorter than that is reflected again and again (numpy's odd
+      ``reflect`` padding), so the filter's start-up transient dies out in
+      the pad, not in the trial. The filter starts from its steady state at
+      the first padded value.
+
+    The speed noise left from white angle noise ``sigma_q`` is at most
+    ``sigma_q * 2 pi fc * sqrt(2 fc / (3 rate))`` RMS (an ideal low-pass at
+    ``fc``; 3.9 deg/s for 0.57 deg at 6 Hz and 120 Hz, 3.5 deg/s measured,
+    against 48 deg/s unfiltered), so a peak speed still reads a few deg/s
+    high, relatively more for a joint that hardly moves.
+    """
+    q = np.asarray(q, float)
+    n = len(q)
+    if n < MIN_SPEED_FRAMES:
+        return np.zeros_like(q)
+    if cutoff_hz >= rate_hz / 2:
+        return np.gradient(q, 1.0 / rate_hz, axis=0)
+    sos = butter(SPEED_FILTER_ORDER, cutoff_hz, fs=rate_hz, output="sos")
+    pad = int(np.ceil(3 * rate_hz / cutoff_hz))
+    w = min(n, int(np.ceil(rate_hz / cutoff_hz)))
+    t = np.arange(w, dtype=float)
+
+    def anchor(end: np.ndarray) -> np.ndarray:  # w frames from the end inwards -> the fitted line at the end
+        return np.polynomial.polynomial.polyfit(t, end, 1)[0]
+
+    wide = [(pad, pad)] + [(0, 0)] * (q.ndim - 1)
+    ext = np.pad(q, wide, mode="reflect", reflect_type="odd")  # about q[0] and q[-1], repeated if needed
+    ext[:pad] += 2 * (anchor(q[:w]) - q[0])  # ... moved to be about the fitted lines' ends
+    ext[pad + n:] += 2 * (anchor(q[::-1][:w]) - q[-1])
+    smooth = sosfiltfilt(sos, ext, axis=0, padtype=None)[pad:pad + n]
+    return np.gradient(smooth, 1.0 / rate_hz, axis=0)
+
+
+def speed_method(cutoff_hz: float) -> str:
+    """One sentence saying how :func:`joint_speed` estimated the speeds."""
+    return (f"Joint speeds: fitted angles of each trial low-pass filtered ({SPEED_FILTER_ORDER}th-order "
+            f"Butterworth, forward and backward for zero lag, {cutoff_hz:g} Hz cut-off), then central "
+            "differences.")
 
 
 class _Loose(BaseModel):
@@ -85,6 +170,7 @@ class TrialMotion:
     motion: str | None
     rate_hz: float
     q: np.ndarray
+    speed_cutoff_hz: float = HardwareSpec().speed_cutoff_hz
 
     @property
     def time_s(self) -> np.ndarray:
@@ -92,10 +178,9 @@ class TrialMotion:
 
     @property
     def speed_rad_s(self) -> np.ndarray:
-        """Joint speeds by central differences, (n_frames, n_joints), rad/s."""
-        if len(self.q) < 2:
-            return np.zeros_like(self.q)
-        return np.gradient(self.q, 1.0 / self.rate_hz, axis=0)
+        """Joint speeds, (n_frames, n_joints), rad/s: :func:`joint_speed` of
+        this trial at the design's ``hardware.speed_cutoff_hz``."""
+        return joint_speed(self.q, self.rate_hz, self.speed_cutoff_hz)
 
 
 @dataclass(frozen=True)
@@ -211,7 +296,8 @@ def _build(d: _DesignFile, raw: dict, where: str) -> RobotDesign:
         if len({len(row) for row in m.angles_deg}) > 1:
             raise DataError(f"{where}: motion {m.trial!r}: angles_deg rows differ in length")
     motions = tuple(TrialMotion(m.trial, m.subject, m.motion, m.rate_hz,
-                                np.deg2rad(np.asarray(m.angles_deg, float).reshape(len(m.angles_deg), -1)))
+                                np.deg2rad(np.asarray(m.angles_deg, float).reshape(len(m.angles_deg), -1)),
+                                d.hardware.speed_cutoff_hz)
                     for m in d.motion)
     try:
         structure = Structure(len(names), tuple(d.robot.starts))

@@ -24,7 +24,7 @@ from markdown_it import MarkdownIt  # noqa: E402
 
 from . import __version__  # noqa: E402
 from .hardware import Sizing, bom_lines, bom_summary, joint_table, cut_lengths_m  # noqa: E402
-from .robot import RobotDesign  # noqa: E402
+from .robot import MIN_SPEED_FRAMES, RobotDesign, speed_method  # noqa: E402
 
 #: The plots of the sheet, by file name.
 PLOT_FILES = ("spec_error_curve.png", "spec_robot.png", "spec_angles.png", "spec_torques.png")
@@ -101,7 +101,7 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
            f"{hw.safety_factor:g}. Each cylinder drives a lever of arm r on the upper link through a slider, "
            "so the rod moves r tan(q): stroke needed = r (tan q_max - tan q_min), the fitted range centred in "
            "the stroke; the full-bore side drives the direction that needs more force.", "",
-           _table(_by_joint(joints)), ""]
+           _speed_text(robot, sizing), "", _table(_by_joint(joints)), ""]
     md += ["## Links", "", "Cut length = link length minus the joint modules' allowance "
            f"({hw.module_allowance_mm:g} mm per joint end).", "", _table(links), ""]
     md += ["## Bill of materials (summary)", "", _table(summary.round(4)), "",
@@ -159,9 +159,28 @@ def _constraints_section(robot: RobotDesign, sizing: Sizing) -> list[str]:
     rows = [("max_joints", c.get("max_joints")), ("min_link_mm", c.get("min_link_mm")),
             ("joint_range_deg", c.get("joint_range_deg")), ("max_depth_mm", c.get("max_depth_mm")),
             ("max_speed_deg_s", c.get("max_speed_deg_s")), ("pressure_mpa", hw.pressure_mpa),
-            ("safety_factor", hw.safety_factor), ("catalogue", sizing.catalog.path.name)]
+            ("safety_factor", hw.safety_factor), ("speed_cutoff_hz", hw.speed_cutoff_hz),
+            ("catalogue", sizing.catalog.path.name)]
     df = pd.DataFrame([{"constraint": k, "value": str(v)} for k, v in rows])
     return ["## Constraints", "", _table(df), ""]
+
+
+def _speed_text(robot: RobotDesign, sizing: Sizing) -> str:
+    """How the peak speeds (and the piston speeds and damper torques sized
+    from them) were estimated, with the trials the rule treats otherwise."""
+    cutoff = sizing.hardware.speed_cutoff_hz
+    short = [m.trial for m in robot.motions if len(m.q) < MIN_SPEED_FRAMES]
+    raw = [f"{m.trial} ({m.rate_hz:g} Hz)" for m in robot.motions
+           if len(m.q) >= MIN_SPEED_FRAMES and cutoff >= m.rate_hz / 2]
+    out = speed_method(cutoff) + " Piston speeds and damper torques are sized from these speeds."
+    if raw:
+        out += (f" Not filtered, the cut-off being at or above their Nyquist frequency: {', '.join(raw)}.")
+    if short:
+        out += f" Speeds taken as 0, fewer than {MIN_SPEED_FRAMES} frames: {', '.join(short)}."
+    if robot.record.get("problem", {}).get("constraints", {}).get("max_speed_deg_s") is not None:
+        out += (" The max_speed_deg_s constraint bounds the unfiltered frame-to-frame differences "
+                "|q(t+1) - q(t)| x rate within each trial, as the optimiser does, not these speeds.")
+    return out
 
 
 def _best_table(rec: dict) -> pd.DataFrame:
