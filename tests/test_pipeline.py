@@ -260,7 +260,7 @@ def test_millard_problem_runs(tmp_path, capsys):
     d = json.loads((out / "design.json").read_text())
     frame = d["plane"]["frames"]["study"]
     assert frame["up"] == [0.0, 0.0, 1.0]  # Vicon: Z up
-    assert frame["forward_source"] == "detected"
+    assert frame["forward_source"] == "pelvis"  # ASIS ahead of PSIS decides
     assert 5 < d["best"]["1"]["rms_mm"] < 60
 
 

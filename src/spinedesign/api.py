@@ -8,20 +8,22 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 
 from .chain import Structure
 from .design import Design, check_design, make_design, make_free_design
 from .design_fit import DesignOptions, fit_design
 from .design_search import DesignSearchOptions, DesignSearchResult, search_designs
-from .errors import OutputError, ProblemError, SizingError
+from .errors import DataError, OutputError, ProblemError, SizingError
 from ._atomic import claim_outputs
 from .export import EXPORT_KINDS, export_names, write_exports
 from .hardware import Catalog, Sizing, load_catalog, size_robot
 from .fit import SolverOptions
 from .io import read_trial, summarize
 from .markers import parse_markers, spine_length, spine_positions
-from .plane import PlaneOptions, estimate_frame, planarity
-from .problem import ProblemSpec, Study, load_study, problem_from_dict, read_problem
+from .plane import PlaneOptions, Recording, planarity
+from .problem import (ProblemSpec, ReferenceSpec, Study, load_study, orient_recordings, problem_from_dict,
+                      read_problem, resolve_base)
 from .report import check_output_dir, design_dict, write_outputs
 from .robot import RobotDesign, design_from_dict, load_design
 from .search import SearchOptions, SearchResult, search_structures
@@ -49,6 +51,8 @@ class Overrides:
     forward: str | None = None
     base: str | None = None
     plane_per: str | None = None
+    units: str | None = None
+    subject_per_file: bool | None = None
     tolerance_pct: float | None = None
     mode: str | None = None
     max_depth_mm: float | None = None
@@ -72,13 +76,18 @@ def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
     elif inputs:
         if overrides.markers is None:
             raise ProblemError("--markers is required with recording files (bottom to top, e.g. 'SACR,T10,C7')")
-        # Separate recordings need not share the subject's placement in the lab.
+        # Recording files are one person (subject S1); plane.per = "auto" gives
+        # each trial its own plane only where the placements in the lab differ.
+        per_file = bool(overrides.subject_per_file)
         raw = {"name": inputs[0].stem if len(inputs) == 1 else "study", "markers": overrides.markers,
-               "trials": [{"file": str(p)} for p in inputs], "base_dir": str(Path.cwd()),
-               "plane": {"per": "trial"}}
+               "trials": [{"file": str(p), **({"subject": p.stem} if per_file else {})} for p in inputs],
+               "base_dir": str(Path.cwd())}
     else:
         spec = read_problem(default_problem_path())
         raw = spec.model_dump()
+    if overrides.subject_per_file and not (inputs and inputs[0].suffix.lower() != ".toml"):
+        raise ProblemError("--subject-per-file applies to recording files given on the command line; "
+                           "a problem file names each trial's subject")
     raw = _apply(raw, overrides)
     return problem_from_dict(raw, where="options")
 
@@ -98,8 +107,8 @@ def _apply(raw: dict, o: Overrides) -> dict:
         raw["reference"]["kind"] = kind
         if file:
             raw["reference"]["static_file"] = str(Path(file).resolve())
-    choices = (("plane", "base", "--base", o.base, ("fixed", "follow")),
-               ("plane", "per", "--plane-per", o.plane_per, ("subject", "trial", "study")),
+    choices = (("plane", "base", "--base", o.base, ("auto", "fixed", "follow")),
+               ("plane", "per", "--plane-per", o.plane_per, ("auto", "subject", "trial", "study")),
                ("search", "mode", "--mode", o.mode, ("design", "paper")),
                ("search", "objective", "--objective", o.objective, ("sum", "worst-trial")))
     for section, key, flag, value, allowed in choices:
@@ -116,10 +125,41 @@ def _apply(raw: dict, o: Overrides) -> dict:
     for section, key, value in copies:
         if value is not None:
             raw[section][key] = value
+    if o.units is not None:
+        raw["trials"] = [dict(t, units=o.units) for t in raw["trials"]]
     if o.catalog is not None:
         raw.setdefault("hardware", {})
         raw["hardware"] = dict(raw["hardware"] or {}, catalog=str(Path(o.catalog).resolve()))
     return raw
+
+
+def orientation_lines(study: Study) -> list[str]:
+    """How the study was oriented, one line per plane and one for the base."""
+    lines = []
+    frames = list(study.frames.items())
+    if len(frames) > 3:  # one line per kind of decision, not a screenful of planes
+        kinds: dict[str, int] = {}
+        for _, f in frames:
+            text = f"forward decided by {f.forward_source} ({f.orientation.get('agreement', 'given')}), up {f.up_source}"
+            kinds[text] = kinds.get(text, 0) + 1
+        lines += [f"{n} of {len(frames)} planes: {text}" for text, n in kinds.items()]
+    else:
+        for key, f in frames:
+            o = f.orientation
+            lines.append(f"plane {key}: forward {axis_label(f.forward)} (decided by {f.forward_source}; "
+                         f"{o.get('agreement', 'given')}), up {axis_label(f.up)} ({f.up_source})")
+    b = study.base
+    lines.append(f"base: {b.kind} ({'auto: ' if b.source == 'auto' else 'given; '}the bottom marker travels "
+                 f"{b.travel_m * 1000:.0f} mm from rest, follows above {b.to_dict()['threshold_mm']:.0f} mm)")
+    return lines
+
+
+def axis_label(v: np.ndarray) -> str:
+    """A lab direction as its nearest axis, with the angle off it when that is not small."""
+    k = int(np.argmax(np.abs(v)))
+    name = ("+" if v[k] > 0 else "-") + "xyz"[k]
+    off = float(np.degrees(np.arccos(min(1.0, abs(float(v[k]))))))
+    return name if off < 1 else f"{name} ({off:.0f} deg off)"
 
 
 def search_options(study: Study, solver: SolverOptions | None = None) -> SearchOptions:
@@ -236,9 +276,33 @@ def finish(study: Study, result, design: Design, catalog: Catalog,
     """Check a design against its constraints, make its design.json record,
     read it back as the robot and size the robot's actuators."""
     check_design(design)
+    check_plausible(study, design)
     record = design_dict(study, result, design)
     robot = design_from_dict(record, where="the fitted design")
     return record, robot, sized(robot, catalog, allow_shortfall)
+
+
+#: A chosen design whose RMS marker error exceeds this fraction of the spine's
+#: length is not a fit of a spine but of wrong data; it is neither sized nor
+#: written. (Measured on the shared recordings: chains fit to 0.3-3 % of the
+#: spine in design mode; paper mode's rigid copies reach 5.6 % on Millard's
+#: stoop lifts, where the skin stretches; a fixed base under a moving pelvis
+#: gives 6-600 %.)
+MAX_RMS_FRACTION = 0.10
+
+
+def check_plausible(study: Study, design: Design) -> None:
+    """DataError when the chosen design's error is a large fraction of the
+    spine: the data, not the chain, are likely wrong."""
+    length = float(np.linalg.norm(np.diff(study.reference, axis=0), axis=1).sum())
+    if design.rms_m > MAX_RMS_FRACTION * length:
+        base = study.base
+        raise DataError(
+            f"{study.name}: the best fit leaves {design.rms_m * 1000:.1f} mm RMS, "
+            f"{design.rms_m / length:.0%} of the {length * 1000:.0f} mm spine (at most "
+            f"{MAX_RMS_FRACTION:.0%} is plausible); check the base (now {base.kind}; the bottom marker travels "
+            f"{base.travel_m * 1000:.0f} mm), the plane (per {', '.join(sorted(set(study.plane_per.values())))}), "
+            "the units, and that the markers run bottom to top along the back")
 
 
 def sized(robot: RobotDesign, catalog: Catalog, allow_shortfall: bool) -> Sizing:
@@ -318,19 +382,27 @@ def export(kind: str, design_path: Path, out: Path | None = None, force: bool = 
 def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", forward: str = "auto",
             fmt: str | None = None, units: str | None = None) -> list[dict]:
     """Describe recordings: markers, rate, frames, units, gaps; with
-    ``markers``, also the sagittal plane and each marker's planarity."""
-    out = []
-    points = parse_markers(markers) if markers else None
-    for p in paths:
-        trial = read_trial(p, fmt=fmt, units=units)
-        info = summarize(trial)
-        if points is not None:
-            spine = spine_positions(trial, points)
-            frame = estimate_frame([spine], [trial.up_axis], PlaneOptions(up, forward))
-            plan = planarity([frame], [spine], tuple(pt.name for pt in points), PlaneOptions().planarity_warn_mm)
-            info["plane"] = frame.to_dict()
-            info["planarity"] = plan.rows()
-            info["planar"] = plan.planar
-            info["spine_length_mm"] = spine_length(frame.project(spine)) * 1000
-        out.append(info)
+    ``markers``, also the sagittal plane, how it was oriented and each
+    marker's planarity. The files are one person, as in ``optimize``."""
+    trials = [read_trial(p, fmt=fmt, units=units) for p in paths]
+    out = [summarize(t) for t in trials]
+    if markers is None:
+        return out
+    points = parse_markers(markers)
+    names = tuple(pt.name for pt in points)
+    rest_s = ReferenceSpec().rest_seconds
+    recordings = [Recording(p.stem, t, spine_positions(t, points), max(1, int(round(rest_s * t.rate_hz))))
+                  for p, t in zip(paths, trials)]
+    options = PlaneOptions(up, forward, stop_if_undecided=False)
+    per, keys, frames = orient_recordings(recordings, ["S1"] * len(recordings), "auto", options)
+    base = resolve_base("auto", recordings)
+    for info, rec, key in zip(out, recordings, keys):
+        frame = frames[key]
+        plan = planarity([frame], [rec.spine], names, options.planarity_warn_mm)
+        info["plane"] = frame.to_dict()
+        info["plane_per"] = per["S1"]
+        info["base"] = base.to_dict()
+        info["planarity"] = plan.rows()
+        info["planar"] = plan.planar
+        info["spine_length_mm"] = spine_length(frame.project(rec.spine)) * 1000
     return out

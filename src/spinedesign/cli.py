@@ -79,10 +79,17 @@ def optimize(
                                                                          "of the best RMS [10]."),
     up: Optional[str] = typer.Option(None, "--up", help="Lab up axis (+z, -y, ...) or auto."),
     forward: Optional[str] = typer.Option(None, "--forward", help="Lab axis that forward points toward, or auto."),
-    base: Optional[str] = typer.Option(None, "--base", help="fixed (at the bottom marker's reference position) "
-                                                            "or follow (moves with the bottom marker)."),
+    base: Optional[str] = typer.Option(None, "--base", help="auto (follow when the bottom marker travels over "
+                                                            "30 mm), fixed (at the bottom marker's reference "
+                                                            "position) or follow (moves with it) [auto]."),
     plane_per: Optional[str] = typer.Option(None, "--plane-per", help="Estimate the sagittal plane per subject, "
-                                                                      "trial or study [subject; trial for files]."),
+                                                                      "trial or study, or auto (per subject unless "
+                                                                      "its trials are placed differently) [auto]."),
+    units: Optional[str] = typer.Option(None, "--units", help="Length unit of the recording files: mm, cm, m, in, "
+                                                              "ft, or metres per file unit (e.g. 0.056444) "
+                                                              "[as the files state]."),
+    subject_per_file: bool = typer.Option(False, "--subject-per-file", help="Each recording file is another "
+                                                                            "person [all files are one person]."),
     catalog: Optional[Path] = typer.Option(None, "--catalog", help="Parts catalogue CSV for the actuator sizing "
                                                                    "and the BOM [the shipped one]."),
     allow_shortfall: bool = typer.Option(False, "--allow-shortfall", help="Write the outputs even if no catalogue "
@@ -97,7 +104,7 @@ def optimize(
     overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
                               joint_range_deg=_joint_range(joint_range), reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
-                              tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
+                              units=units, subject_per_file=subject_per_file or None, tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
                               smooth=smooth, objective=objective, joints=joints, verify=verify,
                               per_subject=per_subject, catalog=str(catalog) if catalog is not None else None)
     spec = api.build_problem(list(inputs or []), overrides)
@@ -120,6 +127,8 @@ class _LazyBar:
         self._eta = eta
 
     def update(self, done: int, total: int) -> None:
+        if self._bar is None and not err_console.is_terminal:
+            return  # a bar drawn into a pipe or a log file leaves a stray blank line there
         if self._bar is None:
             columns = [TextColumn(self._what), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                        TimeElapsedColumn()] + ([TextColumn("ETA"), TimeRemainingColumn()] if self._eta else [])
@@ -145,6 +154,8 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
     out_console.print(f"[bold]{o.study.name}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
                       f"{len(o.study.marker_names)} markers; {len(r.scores)} structures{settled} "
                       f"in {r.elapsed_s:.2f} s")
+    for line in api.orientation_lines(o.study):
+        out_console.print(line, markup=False, highlight=False)
     table = Table(title="best structure per joint count", title_justify="left")
     for col in ("n_joints", "joints", "rms_mm", "max_mm"):
         table.add_column(col, justify="right" if col != "joints" else "left")
@@ -197,11 +208,13 @@ def inspect(
                                                                    "the sagittal plane and planarity."),
     up: str = typer.Option("auto", "--up"),
     forward: str = typer.Option("auto", "--forward"),
+    units: Optional[str] = typer.Option(None, "--units", help="Length unit of the files: mm, cm, m, in, ft, or "
+                                                              "metres per file unit."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ) -> None:
     """List markers, rate, frames, units, gaps and planarity of recordings."""
     _setup_logging(False)
-    infos = api.inspect(list(files), markers, up, forward)
+    infos = api.inspect(list(files), markers, up, forward, units=units)
     if as_json:
         out_console.print_json(json.dumps(infos))
         return
@@ -218,9 +231,12 @@ def inspect(
         out_console.print(table)
         if "planarity" in info:
             verdict = "planar" if info["planar"] else "NOT planar"
-            out_console.print(f"sagittal plane: forward {info['plane']['forward']} ({info['plane']['forward_source']}),"
-                              f" up {info['plane']['up']} ({info['plane']['up_source']}); {verdict}; "
-                              f"spine length {info['spine_length_mm']:.0f} mm")
+            plane = info["plane"]
+            out_console.print(f"sagittal plane: forward {plane['forward']} (decided by {plane['forward_source']}; "
+                              f"{plane['orientation'].get('agreement', '')}), up {plane['up']} "
+                              f"({plane['up_source']}); base {info['base']['kind']} (bottom marker travels "
+                              f"{info['base']['bottom_travel_mm']:.0f} mm); {verdict} relative to the base; "
+                              f"spine length {info['spine_length_mm']:.0f} mm", markup=False)
             for row in info["planarity"]:
                 out_console.print(f"  {row['marker']}: out-of-plane RMS {row['out_of_plane_rms_mm']:.1f} mm, "
                                   f"in-plane range {row['in_plane_range_mm']:.0f} mm")
@@ -252,8 +268,10 @@ def sweep(
     objective: Optional[str] = typer.Option(None, "--objective", help="sum or worst-trial [sum]."),
     up: Optional[str] = typer.Option(None, "--up"),
     forward: Optional[str] = typer.Option(None, "--forward"),
-    base: Optional[str] = typer.Option(None, "--base", help="fixed or follow."),
-    plane_per: Optional[str] = typer.Option(None, "--plane-per", help="subject, trial or study."),
+    base: Optional[str] = typer.Option(None, "--base", help="auto, fixed or follow [auto]."),
+    plane_per: Optional[str] = typer.Option(None, "--plane-per", help="auto, subject, trial or study [auto]."),
+    units: Optional[str] = typer.Option(None, "--units", help="Length unit of the recording files."),
+    subject_per_file: bool = typer.Option(False, "--subject-per-file", help="Each recording file is another person."),
     catalog: Optional[Path] = typer.Option(None, "--catalog", help="Parts catalogue CSV."),
     out: Optional[Path] = typer.Option(None, "--out", help="Sweep folder [results/<study>-sweep/]; a sweep "
                                                            "started again there skips every finished case."),
@@ -264,7 +282,7 @@ def sweep(
 
     _setup_logging(False)
     overrides = api.Overrides(markers=markers, reference=reference, up=up, forward=forward, base=base,
-                              plane_per=plane_per, mode=mode, max_speed_deg_s=max_speed, smooth=smooth,
+                              plane_per=plane_per, units=units, subject_per_file=subject_per_file or None, mode=mode, max_speed_deg_s=max_speed, smooth=smooth,
                               objective=objective, catalog=str(catalog) if catalog is not None else None)
     axes = {"constraints.max_joints": max_joints, "constraints.min_link_mm": min_link,
             "constraints.joint_range_deg": joint_range, "constraints.max_depth_mm": max_depth,

@@ -231,6 +231,16 @@ def check_joint_count(rest: np.ndarray, names: tuple[str, ...], options: DesignS
         raise InfeasibleError(f"--max-joints {options.max_joints}: {m} markers give only {m - 1} joint places")
     if options.max_joints < 1:
         raise InfeasibleError("--max-joints must be at least 1")
+    # Joints sit in bands along the back, so n of them span at least (n - 1)
+    # minimum links along it. Depth could add distance only by zig-zagging
+    # the centres in and out of the body, which no spine does: refuse at once.
+    length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())
+    fit = int(np.floor(length / options.design.min_link_m + 1e-9)) + 1 if options.design.min_link_m > 0 else m - 1
+    if options.max_joints > fit:
+        raise InfeasibleError(
+            f"--max-joints {options.max_joints} with --min-link {options.design.min_link_m * 1000:g} mm: the back is "
+            f"{length * 1000:.0f} mm from {names[0]} to {names[-1]}, room for at most {fit} joints that far apart "
+            "along it")
     if not any(link_feasible(Structure(m, s), rest, options.design)
                for s in combinations(range(1, m), options.max_joints)):
         length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())

@@ -22,7 +22,7 @@ from .fit import FitData
 from .search import Group
 from .io import read_trial
 from .markers import SpinePoint, parse_markers, spine_length, spine_positions
-from .plane import Planarity, PlaneOptions, SagittalFrame, estimate_frame, planarity
+from .plane import Planarity, PlaneOptions, Recording, SagittalFrame, orient_frames, planarity, trial_axes
 from .trial import Trial
 
 if sys.version_info >= (3, 11):
@@ -49,15 +49,21 @@ class TrialSpec(_Strict):
     motion: str | None = None
     name: str | None = None
     format: Literal["c3d", "trc", "motive", "bvh", "csv"] | None = None
-    units: Literal["mm", "cm", "m"] | None = None
+    units: str | float | None = None  # mm, cm, m, in, ft, or metres per file unit (checked by the reader)
     rate_hz: float | None = Field(default=None, gt=0)
 
 
 class PlaneSpec(_Strict):
+    """How each trial is projected: up and forward ("auto" or a lab axis),
+    one plane per subject, trial or study ("auto": per subject when its
+    trials share a placement in the lab, else per trial), and whether the
+    base is fixed in the lab or follows the bottom marker ("auto": follows
+    when the bottom marker travels more than 30 mm)."""
+
     up: str = "auto"
     forward: str = "auto"
-    per: Literal["subject", "trial", "study"] = "subject"
-    base: Literal["fixed", "follow"] = "fixed"
+    per: Literal["auto", "subject", "trial", "study"] = "auto"
+    base: Literal["auto", "fixed", "follow"] = "auto"
     planarity_warn_mm: float = Field(default=15.0, gt=0)
 
 
@@ -217,6 +223,8 @@ class Study:
     planarity: Planarity
     references: dict[str, np.ndarray]  # per subject, (M, 2), m
     constraints: Constraints
+    plane_per: dict[str, str]  # per subject: "subject", "trial" or "study" (plane.per = "auto" resolved)
+    base: "BaseChoice"
 
     @property
     def name(self) -> str:
@@ -282,6 +290,7 @@ def load_study(spec: ProblemSpec) -> Study:
         trial = read_trial(path, fmt=ts.format, units=ts.units, rate_hz=ts.rate_hz)
         spine = spine_positions(trial, points)
         _check_length(path, spine, points)
+        _check_duration(path, trial)
         names.append(ts.name or path.stem)
         raws.append(trial)
         spines.append(spine)
@@ -293,28 +302,137 @@ def load_study(spec: ProblemSpec) -> Study:
         static = spine_positions(strial, points)
         _check_length(spath, static, points)
     options = PlaneOptions(spec.plane.up, spec.plane.forward, spec.plane.planarity_warn_mm)
-    keys = [_plane_key(spec.plane.per, ts.subject, name) for ts, name in zip(spec.trials, names)]
-    frames = {}
-    for key in dict.fromkeys(keys):
-        idx = [i for i, k in enumerate(keys) if k == key]
-        frames[key] = estimate_frame([spines[i] for i in idx], [raws[i].up_axis for i in idx], options)
+    recordings = [Recording(n, t, sp, _rest_frames(spec, t)) for n, t, sp in zip(names, raws, spines)]
+    per, keys, frames = orient_recordings(recordings, [ts.subject for ts in spec.trials], spec.plane.per, options)
     plan = planarity([frames[k] for k in keys], spines, tuple(p.name for p in points), options.planarity_warn_mm)
     for row in plan.rows():
         if row["out_of_plane_rms_mm"] > options.planarity_warn_mm:
-            log.warning("marker %s moves %.1f mm RMS out of the sagittal plane (warn above %.0f mm): "
-                        "the motion is not planar", row["marker"], row["out_of_plane_rms_mm"],
+            log.warning("marker %s moves %.1f mm RMS out of the sagittal plane relative to %s (warn above %.0f mm): "
+                        "the motion is not planar", row["marker"], row["out_of_plane_rms_mm"], points[0].name,
                         options.planarity_warn_mm)
+    base = resolve_base(spec.plane.base, recordings)
     loaded = []
     for ts, name, trial, spine, key in zip(spec.trials, names, raws, spines, keys):
         xy = frames[key].project(spine)
-        if spec.plane.base == "follow":
+        if base.kind == "follow":
             xy = xy - xy[:, :1]
         loaded.append(LoadedTrial(name, ts.subject, ts.motion or name, spec.resolve(ts.file), trial, xy,
                                   frames[key]))
     static_key = keys[0]
-    references = {subj: _reference(spec, frames[static_key], [t for t in loaded if t.subject == subj], static)
+    references = {subj: _reference(spec, frames[static_key], [t for t in loaded if t.subject == subj], static,
+                                   base.kind)
                   for subj in dict.fromkeys(t.subject for t in loaded)}
-    return Study(spec, points, tuple(loaded), frames, plan, references, Constraints.from_spec(spec.constraints))
+    return Study(spec, points, tuple(loaded), frames, plan, references, Constraints.from_spec(spec.constraints),
+                 per, base)
+
+
+def orient_recordings(recordings: list[Recording], subjects: list[str], per_option: str,
+                      options: PlaneOptions) -> tuple[dict[str, str], list[str], dict[str, SagittalFrame]]:
+    """The sagittal frames of a study's recordings: how plane.per resolved
+    (per subject), each recording's plane key, and the frames by key."""
+    per = resolve_plane_per(per_option, subjects, recordings, options)
+    keys = [_plane_key(per[subj], subj, r.name) for subj, r in zip(subjects, recordings)]
+    groups: dict[str, list[int]] = {}
+    for i, key in enumerate(keys):
+        groups.setdefault(key, []).append(i)
+    return per, keys, orient_frames(groups, _people(keys, subjects), recordings, options)
+
+
+#: The base follows the bottom marker when it travels further than this from
+#: its rest position (95th percentile over frames, in any trial), m. A seated
+#: person's sacrum marker moves a few millimetres with the skin; a standing
+#: bow or a lift moves the pelvis by tens of millimetres.
+BASE_TRAVEL_M = 0.030
+
+
+@dataclass(frozen=True)
+class BaseChoice:
+    """Whether the base is fixed in the lab or follows the bottom marker, and why."""
+
+    kind: Literal["fixed", "follow"]
+    source: Literal["given", "auto"]
+    travel_m: float  # the bottom marker's largest 95th-percentile travel from rest, m
+    trial: str  # the trial where it travels most
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "source": self.source, "bottom_travel_mm": round(self.travel_m * 1000, 1),
+                "threshold_mm": BASE_TRAVEL_M * 1000, "travels_most_in": self.trial}
+
+
+def resolve_base(option: str, recordings: list[Recording]) -> BaseChoice:
+    """The base setting, with "auto" decided by :data:`BASE_TRAVEL_M`."""
+    travel = [_bottom_travel(r) for r in recordings]
+    k = int(np.argmax(travel))
+    if option != "auto":
+        if option == "fixed" and travel[k] > 3 * BASE_TRAVEL_M:
+            log.warning("%s: the bottom marker travels %.0f mm from its rest position but the base is fixed; "
+                        "base = 'follow' (--base follow) may fit far better", recordings[k].name, travel[k] * 1000)
+        return BaseChoice(option, "given", travel[k], recordings[k].name)  # type: ignore[arg-type]
+    kind = "follow" if travel[k] > BASE_TRAVEL_M else "fixed"
+    return BaseChoice(kind, "auto", travel[k], recordings[k].name)
+
+
+def _bottom_travel(r: Recording) -> float:
+    bottom = r.spine[:, 0]
+    bottom = bottom[~np.isnan(bottom).any(axis=1)]
+    if not len(bottom):
+        return 0.0
+    rest = np.median(bottom[: max(1, r.rest_frames)], axis=0)
+    return float(np.percentile(np.linalg.norm(bottom - rest, axis=1), 95))
+
+
+#: Trials of one subject share a plane under plane.per = "auto" when their
+#: horizontal axes agree within this and their bottom markers rest within
+#: PLACEMENT_M of each other.
+PLACEMENT_DEG = 15.0
+PLACEMENT_M = 0.10
+
+
+def resolve_plane_per(option: str, subjects: list[str], recordings: list[Recording],
+                      options: PlaneOptions) -> dict[str, str]:
+    """Per subject, "subject", "trial" or "study"; "auto" gives "subject"
+    when the subject's trials share one placement in the lab, else "trial"."""
+    if option != "auto":
+        return {s: option for s in subjects}
+    out = {}
+    for subj in dict.fromkeys(subjects):
+        mine = [r for r, s in zip(recordings, subjects) if s == subj]
+        out[subj] = "subject" if len(mine) == 1 or _one_placement(mine, options) else "trial"
+        if out[subj] == "trial":
+            log.info("subject %s: trials placed differently in the lab; one sagittal plane per trial", subj)
+    return out
+
+
+def _one_placement(recs: list[Recording], options: PlaneOptions) -> bool:
+    axes = [trial_axes(r, options) for r in recs]
+    rests = [np.nanmedian(r.spine[: max(1, r.rest_frames), 0], axis=0) for r in recs]
+    for a, rest in zip(axes[1:], rests[1:]):
+        if not np.array_equal(a.up, axes[0].up):
+            return False
+        if np.degrees(np.arccos(min(1.0, abs(float(a.axis @ axes[0].axis))))) > PLACEMENT_DEG:
+            return False
+        horizontal = (rest - rests[0]) - ((rest - rests[0]) @ a.up) * a.up
+        if not np.isfinite(horizontal).all() or np.linalg.norm(horizontal) > PLACEMENT_M:
+            return False
+    return True
+
+
+def _people(keys: list[str], subjects: list[str]) -> list[list[str]]:
+    """Plane keys decided together: a subject's planes, merged where subjects
+    share a plane (plane.per = "study")."""
+    units: list[set[str]] = []
+    for subj in dict.fromkeys(subjects):
+        mine = {k for k, s in zip(keys, subjects) if s == subj}
+        for u in [u for u in units if u & mine]:
+            mine |= u
+            units.remove(u)
+        units.append(mine)
+    order = list(dict.fromkeys(keys))
+    return [sorted(u, key=order.index) for u in units]
+
+
+def _rest_frames(spec: ProblemSpec, trial: Trial) -> int:
+    return max(1, int(round(spec.reference.rest_seconds * trial.rate_hz)))
 
 
 def _plane_key(per: str, subject: str, trial: str) -> str:
@@ -332,6 +450,20 @@ def _check_length(path: Path, spine: np.ndarray, points: tuple[SpinePoint, ...])
             f"outside {lo}-{hi} m; the file's units look wrong (set units = 'mm', 'cm' or 'm' for the trial)")
 
 
+#: A trial needs this many frames; one shorter than MIN_TRIAL_S is warned about.
+MIN_TRIAL_FRAMES = 10
+MIN_TRIAL_S = 1.0
+
+
+def _check_duration(path: Path, trial: Trial) -> None:
+    if trial.n_frames < MIN_TRIAL_FRAMES:
+        raise DataError(f"{path}: only {trial.n_frames} frame(s); a trial needs at least {MIN_TRIAL_FRAMES} "
+                        "to show any motion")
+    if trial.n_frames / trial.rate_hz < MIN_TRIAL_S:
+        log.warning("%s: only %.2f s long (%d frames at %g Hz); short trials say little about motion", path,
+                    trial.n_frames / trial.rate_hz, trial.n_frames, trial.rate_hz)
+
+
 def _check_unique(names: list[str]) -> None:
     seen = set()
     for n in names:
@@ -341,14 +473,14 @@ def _check_unique(names: list[str]) -> None:
 
 
 def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial],
-               static: np.ndarray | None) -> np.ndarray:
+               static: np.ndarray | None, base: str) -> np.ndarray:
     """One subject's reference posture, shape (M, 2), in the base frame, from
     its trials. A static trial (one for the study) is projected with the
     first trial's plane."""
     kind = spec.reference.kind
     if kind == "static":
         xy = frame.project(static)
-        if spec.plane.base == "follow":
+        if base == "follow":
             xy = xy - xy[:, :1]
         stack = xy
     elif kind == "mean":
@@ -356,10 +488,11 @@ def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial
     else:
         parts = []
         for t in trials:
-            n = max(1, int(round(spec.reference.rest_seconds * t.trial.rate_hz)))
-            parts.append(t.xy[:n])
+            parts.append(t.xy[:_rest_frames(spec, t.trial)])
         stack = np.concatenate(parts)
-    ref = np.nanmean(stack, axis=0)
+    observed = (~np.isnan(stack)).sum(axis=0)
+    ref = np.nansum(stack, axis=0) / np.maximum(observed, 1)
+    ref[observed == 0] = np.nan
     if np.isnan(ref).any():
         bad = [p.name for p, r in zip(parse_markers(spec.markers), ref) if np.isnan(r).any()]
         raise DataError(f"reference ({kind}): marker {bad[0]!r} is missing in every reference frame")

@@ -162,7 +162,7 @@ def _design_mode_dict(study: Study, result: DesignSearchResult, design: Design) 
                         for k, f in result.per_subject.items()},
         "trial_rms_mm": {name: round(float(v) * 1000, 4) for name, v in zip(study.pooled()[0].trial_names,
                                                                            fit.trial_rms_m)},
-        "plane": {"per": study.spec.plane.per, "frames": {k: f.to_dict() for k, f in study.frames.items()}},
+        "plane": plane_dict(study),
         "planarity": study.planarity.rows(),
         "rest_mm": np.round(result.rest * 1000, 3).tolist(),
         "markers": list(study.marker_names),
@@ -197,6 +197,13 @@ def _robot_block(study: Study, chain, origin: np.ndarray, trial_q: list[np.ndarr
                  for t in study.trials],
         "hardware": hardware,
     }
+
+
+def plane_dict(study: Study) -> dict:
+    """design.json's plane block: the setting, what it resolved to, the base
+    and every frame with its orientation report."""
+    return {"per": study.spec.plane.per, "per_resolved": dict(study.plane_per), "base": study.base.to_dict(),
+            "frames": {k: f.to_dict() for k, f in study.frames.items()}}
 
 
 def _sha256(path: Path) -> str | None:
@@ -251,7 +258,7 @@ def design_dict(study: Study, result, design: Design) -> dict:
                    "restart_improved_frames": design.score.fit.restart_improved_frames,
                    "restart_gain_m2": design.score.fit.restart_gain_m2,
                    "search_seconds": round(result.elapsed_s, 3)},
-        "plane": {"per": study.spec.plane.per, "frames": {k: f.to_dict() for k, f in study.frames.items()}},
+        "plane": plane_dict(study),
         "planarity": study.planarity.rows(),
         "reference_mm": np.round(result.reference * 1000, 3).tolist(),
         "subject_reference_mm": {k: np.round(v * 1000, 3).tolist() for k, v in study.references.items()},

@@ -150,7 +150,33 @@ def _study_section(robot: RobotDesign) -> list[str]:
            f"(per {rec.get('plane', {}).get('per', '?')}).", ""]
     if rows:
         out += [_table(pd.DataFrame(rows)), ""]
-    return out
+    return out + _orientation_section(rec.get("plane", {}))
+
+
+def _orientation_section(plane: dict) -> list[str]:
+    """How each plane was oriented: up, forward, the deciding cue and the
+    agreement of the others, and the base (from design.json's plane block)."""
+    frames = plane.get("frames", {})
+    if not frames:
+        return []
+    rows = [{"plane": key, "up": _axis_text(f["up"]), "up_from": f.get("up_source", ""),
+             "forward": _axis_text(f["forward"]), "decided_by": f.get("forward_source", ""),
+             "agreement": f.get("orientation", {}).get("agreement", "")} for key, f in frames.items()]
+    base = plane.get("base", {})
+    text = ["### Orientation", "",
+            "Up comes from the data (the head above the feet, else the spine's top above its bottom); "
+            "forward from anatomy first (pelvis, chest, feet, head, left/right markers), then the spine's "
+            "shape; the first decisive cue decides and the others are checked against it."]
+    if base:
+        text.append(f"Base: {base.get('kind')} ({base.get('source')}); the bottom marker travels "
+                    f"{base.get('bottom_travel_mm')} mm from its rest position (it follows above "
+                    f"{base.get('threshold_mm'):g} mm).")
+    return text + ["", _table(pd.DataFrame(rows)), ""]
+
+
+def _axis_text(v: list[float]) -> str:
+    k = max(range(3), key=lambda i: abs(v[i]))
+    return f"{'+' if v[k] > 0 else '-'}{'xyz'[k]} ({', '.join(f'{x:.3f}' for x in v)})"
 
 
 def _constraints_section(robot: RobotDesign, sizing: Sizing) -> list[str]:
