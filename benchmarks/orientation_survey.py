@@ -149,6 +149,10 @@ def main() -> int:
     print(f"\n{total} variants of {len(CASES)} recordings in {time.perf_counter() - t0:.1f} s: "
           + ", ".join(f"{k} {v} ({v / total:.0%})" for k, v in outcomes.most_common()))
     print("decided by: " + ", ".join(f"{k} {v}" for k, v in decided_by.most_common()))
+    originals = [r for r in rows if r[1] == "original"]
+    print(f"the {len(originals)} original recordings: "
+          + ", ".join(f"{k} {v}" for k, v in Counter(r[2] for r in originals).most_common())
+          + "; decided by " + ", ".join(f"{k} {v}" for k, v in Counter(r[3] for r in originals).most_common()))
     return 1 if outcomes["WRONG"] else 0
 
 
