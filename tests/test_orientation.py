@@ -390,3 +390,18 @@ def test_subject_per_file_makes_each_file_a_person(tmp_path, capsys):
     assert sorted(d["plane"]["per_resolved"]) == sorted(p.stem for p in paths[:2])
     code, _, err = run(["optimize", "--subject-per-file", "--out", tmp_path / "x"], capsys)
     assert "--subject-per-file" in one_line_error(code, err)
+
+
+def test_a_sweep_over_files_orients_them_like_optimize(planted_files, tmp_path, capsys):
+    """The sweep entry point on the planted files facing -y: every case sees
+    the planted structure at the noise floor, as optimize does."""
+    import pandas as pd
+
+    pl, paths, _ = planted_files
+    code, _, err = run(["sweep", *paths, "--markers", NAMES, "--mode", "paper", "--max-joints", "3",
+                        "--min-link", "100,150", "--workers", "1", "--out", tmp_path / "sweep"], capsys)
+    assert code == 0, err
+    table = pd.read_csv(tmp_path / "sweep" / "sweep.csv")
+    assert len(table) == 2 and (table.status == "ok").all()
+    ok = table[table.min_link_mm == 100].iloc[0]
+    assert ok.rms_mm_at_3 < pl.noise_m * np.sqrt(2) * 1000 * 1.05
