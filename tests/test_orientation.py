@@ -405,3 +405,23 @@ def test_a_sweep_over_files_orients_them_like_optimize(planted_files, tmp_path, 
     assert len(table) == 2 and (table.status == "ok").all()
     ok = table[table.min_link_mm == 100].iloc[0]
     assert ok.rms_mm_at_3 < pl.noise_m * np.sqrt(2) * 1000 * 1.05
+
+
+def test_unalignable_trials_stop_unless_forward_is_given(tmp_path, capsys):
+    """Straight spines placed differently: neither anatomy nor rest shapes tell
+    whether the trials face the same way; a given forward settles it."""
+    rng = np.random.default_rng(0)
+    paths = []
+    for k, yaw in enumerate((0.0, 120.0)):
+        tilt = 0.4 * np.sin(np.linspace(0, np.pi, 200))[:, None] * (1 if k == 0 else 0.5)
+        along = np.array([0.0, 0.15, 0.3, 0.45])[None, :]
+        pos = np.stack([along * np.sin(tilt), np.zeros((200, 4)), 0.5 + along * np.cos(tilt)], axis=-1)
+        pos = pos @ _yaw(yaw).T + [k * 1.0, 0, 0] + rng.normal(0, 2e-4, pos.shape)
+        paths.append(tmp_path / f"t{k}.trc")
+        write_trc(paths[-1], Trial(f"t{k}", ("A", "B", "C", "D"), pos, 100.0))
+    args = ["optimize", *paths, "--markers", "A,B,C,D", "--mode", "paper", "--max-joints", "1",
+            "--joint-range=-60,60", "--min-link", "50", "--allow-shortfall"]
+    code, _, err = run([*args, "--out", tmp_path / "o"], capsys)
+    assert "--forward" in one_line_error(code, err)
+    code, _, err = run([*args, "--forward", "+x", "--out", tmp_path / "o2"], capsys)
+    assert code == 0, err

@@ -232,8 +232,10 @@ def inspect(
         if "planarity" in info:
             verdict = "planar" if info["planar"] else "NOT planar"
             plane = info["plane"]
-            out_console.print(f"sagittal plane: forward {plane['forward']} (decided by {plane['forward_source']}; "
-                              f"{plane['orientation'].get('agreement', '')}), up {plane['up']} "
+            decided = (f"UNDECIDED: {plane['orientation'].get('problem')}; optimize will ask for --forward"
+                       if plane["forward_source"] == "undecided" else
+                       f"decided by {plane['forward_source']}; {plane['orientation'].get('agreement', '')}")
+            out_console.print(f"sagittal plane: forward {plane['forward']} ({decided}), up {plane['up']} "
                               f"({plane['up_source']}); base {info['base']['kind']} (bottom marker travels "
                               f"{info['base']['bottom_travel_mm']:.0f} mm); {verdict} relative to the base; "
                               f"spine length {info['spine_length_mm']:.0f} mm", markup=False)

@@ -275,7 +275,10 @@ def _decide_person(axes: list[PlaneAxes], recs: list[list[Recording]], options: 
     """Forward signs (+1/-1 along each group's axis) for one person's groups."""
     xy = [[_project_unsigned(a, r.spine) for r in group] for a, group in zip(axes, recs)]
     names = _where([r for group in recs for r in group])
-    align, align_note = _align_groups(axes, xy, recs)
+    # A given forward or a report-only run need no alignment to decide; then
+    # a plane that cannot be aligned keeps its own sign in the pooled report.
+    strict = options.forward == "auto" and options.stop_if_undecided
+    align, align_note = _align_groups(axes, xy, recs, strict)
     flipped = [x * np.array([s, 1.0]) for s, group in zip(align, xy) for x in group]
     cues = _pooled_direction_cues(axes, align) + [orientation.spine_shape_cue(flipped),
                                                   orientation.motion_cue(flipped)]
@@ -343,11 +346,12 @@ def _anatomy_sign(a: PlaneAxes) -> int:
     return decision.sign if decision.decided_by in orientation.CUE_ORDER[:5] else 0
 
 
-def _align_groups(axes: list[PlaneAxes], xy: list[list[np.ndarray]],
-                  recs: list[list[Recording]]) -> tuple[list[int], str | None]:
+def _align_groups(axes: list[PlaneAxes], xy: list[list[np.ndarray]], recs: list[list[Recording]],
+                  strict: bool = True) -> tuple[list[int], str | None]:
     """Relative signs of a person's planes (+1 for the first): from anatomy
     where each plane's own cues decide, else from the mirror test of their
-    rest shapes. Raises ProblemError when neither tells."""
+    rest shapes. When neither tells, raises ProblemError if ``strict``, else
+    takes the plane as it is (+1) and says so."""
     if len(xy) == 1:
         return [1], None
     rests = [np.nanmedian(np.concatenate([x[: max(1, r.rest_frames)] for x, r in zip(group, rg)]), axis=0)
@@ -367,6 +371,9 @@ def _align_groups(axes: list[PlaneAxes], xy: list[list[np.ndarray]],
             how.append(f"{recs[g][0].name}: rest shape ({'mirrored' if s < 0 else 'as is'}, clarity {clarity:.2f})")
         else:
             signs.append(0)
+    if 0 in signs and not strict:
+        how += [f"{recs[g][0].name}: not aligned" for g, s in enumerate(signs) if s == 0]
+        signs = [s or 1 for s in signs]
     if 0 in signs:
         names = ", ".join(recs[g][0].name for g, s in enumerate(signs) if s == 0)
         raise ProblemError(f"{names}: cannot tell whether these trials face the same way as {recs[0][0].name} "
