@@ -20,7 +20,7 @@ from _cli import one_line_error, run
 from spinedesign.errors import DataError, SizingError
 from spinedesign.export import EXPORT_FILES
 from spinedesign.hardware import (PointMass, cylinder_forces_n, default_catalog_path, gravity_torque, load_catalog,
-                                  size_robot)
+                                  size_robot, trial_speeds)
 from spinedesign.io import write_trc
 from spinedesign.problem import load_study, problem_from_dict
 from spinedesign.trial import Trial
@@ -79,7 +79,7 @@ def test_sizing_picks_the_cheapest_feasible_choice(robot, sizing):
     cat = sizing.catalog
     hw = sizing.hardware
     q_all = robot.all_q()
-    qdot_all = np.concatenate([m.speed_rad_s for m in robot.motions])
+    qdot_all = trial_speeds(robot)
     for j, s in enumerate(sizing.joints):
         tau = sizing.gravity_nm[:, j]
         lo, hi = robot.needed_rad[j]

@@ -180,7 +180,8 @@ def test_the_cut_off_setting_round_trips_and_drives_the_sizing(planted_design, t
     assert raw["hardware"]["speed_cutoff_hz"] == 6.0
     robot = load_design(out / "design.json")
     assert robot.hardware.speed_cutoff_hz == 6.0
-    assert all(m.speed_cutoff_hz == 6.0 for m in robot.motions)
+    assert np.array_equal(trial_speeds(robot), np.concatenate([joint_speed(m.q, m.rate_hz, 6.0)
+                                                               for m in robot.motions]))
     at_6 = size_robot(robot)
 
     raw["hardware"]["speed_cutoff_hz"] = 3.0
@@ -190,8 +191,8 @@ def test_the_cut_off_setting_round_trips_and_drives_the_sizing(planted_design, t
     sized = size_robot(three)
     assert all(a.peak_speed_rad_s <= b.peak_speed_rad_s + 1e-9 for a, b in zip(sized.joints, at_6.joints))
     assert "3 Hz cut-off" in build_spec(three, sized).markdown
-    for m in three.motions:
-        assert np.array_equal(m.speed_rad_s, joint_speed(m.q, m.rate_hz, 3.0))
+    assert np.array_equal(trial_speeds(three), np.concatenate([joint_speed(m.q, m.rate_hz, 3.0)
+                                                               for m in three.motions]))
 
     # At or above Nyquist: the raw central differences, stated on the sheet.
     raw["hardware"]["speed_cutoff_hz"] = 60.0

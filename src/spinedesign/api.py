@@ -21,9 +21,9 @@ from .hardware import Catalog, Sizing, load_catalog, size_robot
 from .fit import SolverOptions
 from .io import read_trial, summarize
 from .markers import parse_markers, spine_length, spine_positions
-from .plane import PlaneOptions, Recording, planarity
+from .plane import PlaneOptions, Recording, axis_label, planarity
 from .problem import (ProblemSpec, ReferenceSpec, Study, load_study, orient_recordings, problem_from_dict,
-                      read_problem, resolve_base)
+                      read_problem, resolve_base, rest_frames)
 from .report import check_output_dir, design_dict, write_outputs
 from .robot import RobotDesign, design_from_dict, load_design
 from .search import SearchOptions, SearchResult, search_structures
@@ -152,14 +152,6 @@ def orientation_lines(study: Study) -> list[str]:
     lines.append(f"base: {b.kind} ({'auto: ' if b.source == 'auto' else 'given; '}the bottom marker travels "
                  f"{b.travel_m * 1000:.0f} mm from rest, follows above {b.to_dict()['threshold_mm']:.0f} mm)")
     return lines
-
-
-def axis_label(v: np.ndarray) -> str:
-    """A lab direction as its nearest axis, with the angle off it when that is not small."""
-    k = int(np.argmax(np.abs(v)))
-    name = ("+" if v[k] > 0 else "-") + "xyz"[k]
-    off = float(np.degrees(np.arccos(min(1.0, abs(float(v[k]))))))
-    return name if off < 1 else f"{name} ({off:.0f} deg off)"
 
 
 def search_options(study: Study, solver: SolverOptions | None = None) -> SearchOptions:
@@ -391,7 +383,7 @@ def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", for
     points = parse_markers(markers)
     names = tuple(pt.name for pt in points)
     rest_s = ReferenceSpec().rest_seconds
-    recordings = [Recording(p.stem, t, spine_positions(t, points), max(1, int(round(rest_s * t.rate_hz))))
+    recordings = [Recording(p.stem, t, spine_positions(t, points), rest_frames(rest_s, t.rate_hz))
                   for p, t in zip(paths, trials)]
     options = PlaneOptions(up, forward, stop_if_undecided=False)
     per, keys, frames = orient_recordings(recordings, ["S1"] * len(recordings), "auto", options)

@@ -104,7 +104,8 @@ def optimize(
     overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
                               joint_range_deg=_joint_range(joint_range), reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
-                              units=units, subject_per_file=subject_per_file or None, tolerance_pct=tolerance, mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
+                              units=units, subject_per_file=subject_per_file or None, tolerance_pct=tolerance,
+                              mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
                               smooth=smooth, objective=objective, joints=joints, verify=verify,
                               per_subject=per_subject, catalog=str(catalog) if catalog is not None else None)
     spec = api.build_problem(list(inputs or []), overrides)
@@ -273,7 +274,8 @@ def sweep(
     base: Optional[str] = typer.Option(None, "--base", help="auto, fixed or follow [auto]."),
     plane_per: Optional[str] = typer.Option(None, "--plane-per", help="auto, subject, trial or study [auto]."),
     units: Optional[str] = typer.Option(None, "--units", help="Length unit of the recording files."),
-    subject_per_file: bool = typer.Option(False, "--subject-per-file", help="Each recording file is another person."),
+    subject_per_file: bool = typer.Option(False, "--subject-per-file",
+                                          help="Each recording file is another person."),
     catalog: Optional[Path] = typer.Option(None, "--catalog", help="Parts catalogue CSV."),
     out: Optional[Path] = typer.Option(None, "--out", help="Sweep folder [results/<study>-sweep/]; a sweep "
                                                            "started again there skips every finished case."),
@@ -284,7 +286,8 @@ def sweep(
 
     _setup_logging(False)
     overrides = api.Overrides(markers=markers, reference=reference, up=up, forward=forward, base=base,
-                              plane_per=plane_per, units=units, subject_per_file=subject_per_file or None, mode=mode, max_speed_deg_s=max_speed, smooth=smooth,
+                              plane_per=plane_per, units=units, subject_per_file=subject_per_file or None,
+                              mode=mode, max_speed_deg_s=max_speed, smooth=smooth,
                               objective=objective, catalog=str(catalog) if catalog is not None else None)
     axes = {"constraints.max_joints": max_joints, "constraints.min_link_mm": min_link,
             "constraints.joint_range_deg": joint_range, "constraints.max_depth_mm": max_depth,

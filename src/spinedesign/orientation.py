@@ -197,15 +197,9 @@ def _up_along(vecs: list[np.ndarray], cue: str) -> UpEvidence:
 
 
 def _mean_of(trial: Trial, match) -> np.ndarray | None:
+    """Per frame, the mean of the markers whose label key matches, or None without one."""
     idx = [i for i, lab in enumerate(trial.labels) if match(_key(lab))]
-    if not idx:
-        return None
-    with np.errstate(invalid="ignore"):
-        p = trial.positions[:, idx]
-        count = (~np.isnan(p[..., 0])).sum(axis=1)
-        out = np.nansum(np.nan_to_num(p, nan=0.0), axis=1) / np.maximum(count, 1)[:, None]
-    out[count == 0] = np.nan
-    return out
+    return _mean_rows(trial.positions, idx) if idx else None
 
 
 # --------------------------------------------------------------------------
@@ -255,6 +249,7 @@ def _left_right_pairs(keys: list[str]) -> list[tuple[int, int]]:
 
 
 def _mean_rows(positions: np.ndarray, idx: list[int]) -> np.ndarray:
+    """Per frame, the mean of the markers ``idx`` that are present (NaN where none is), (T, 3)."""
     p = positions[:, idx]
     with np.errstate(invalid="ignore"):
         count = (~np.isnan(p[..., 0])).sum(axis=1)

@@ -137,6 +137,12 @@ def axis_name(v: np.ndarray) -> str:
     return ("+" if v[k] > 0 else "-") + "xyz"[k]
 
 
+def axis_label(v: np.ndarray) -> str:
+    """:func:`axis_name` of a unit direction, with the angle off that axis when it is 1 degree or more."""
+    off = float(np.degrees(np.arccos(min(1.0, float(np.abs(v).max())))))
+    return axis_name(v) if off < 1 else f"{axis_name(v)} ({off:.0f} deg off)"
+
+
 @dataclass(frozen=True)
 class Recording:
     """What orienting needs of one trial: the recording (every label, for the
@@ -150,7 +156,7 @@ class Recording:
 
 
 def orient_frames(groups: dict[str, list[int]], people: list[list[str]], recordings: list[Recording],
-                  options: PlaneOptions) -> dict[str, SagittalFrame]:
+                  options: PlaneOptions, known: dict[int, "PlaneAxes"] | None = None) -> dict[str, SagittalFrame]:
     """One sagittal frame per group of recordings (the trials that share a
     plane), with one forward sign per person.
 
@@ -163,11 +169,16 @@ def orient_frames(groups: dict[str, list[int]], people: list[list[str]], recordi
         every group of a shared plane).
     recordings : list[Recording]
     options : PlaneOptions
+    known : dict[int, PlaneAxes] | None
+        :func:`trial_axes` already found for some recordings (by index),
+        reused for planes of that one recording.
 
     Raises ProblemError when up or forward cannot be told (asking for
     ``up`` / ``forward``), or a given axis is perpendicular to the plane.
     """
-    axes = {key: _group_axes([recordings[i] for i in idx], options) for key, idx in groups.items()}
+    known = known or {}
+    axes = {key: known[idx[0]] if len(idx) == 1 and idx[0] in known else
+            _group_axes([recordings[i] for i in idx], options) for key, idx in groups.items()}
     frames = {}
     for keys in people:
         signs, report = _decide_person([axes[k] for k in keys], [[recordings[i] for i in groups[k]] for k in keys],
@@ -183,12 +194,6 @@ def orient_frames(groups: dict[str, list[int]], people: list[list[str]], recordi
             frames[key] = SagittalFrame(origin, forward, a.up, normal, a.up_source, report["forward_source"],
                                         a.axis_source, {**report["orientation"], **a.notes})
     return frames
-
-
-def estimate_frame(recordings: list[Recording], options: PlaneOptions) -> SagittalFrame:
-    """The frame of recordings that share one plane and one person."""
-    groups = {"all": list(range(len(recordings)))}
-    return orient_frames(groups, [["all"]], recordings, options)["all"]
 
 
 @dataclass(frozen=True)

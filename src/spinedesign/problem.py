@@ -22,7 +22,8 @@ from .fit import FitData
 from .search import Group
 from .io import read_trial
 from .markers import SpinePoint, parse_markers, spine_length, spine_positions
-from .plane import Planarity, PlaneOptions, Recording, SagittalFrame, orient_frames, planarity, trial_axes
+from .plane import (Planarity, PlaneAxes, PlaneOptions, Recording, SagittalFrame, orient_frames, planarity,
+                    trial_axes)
 from .trial import Trial
 
 if sys.version_info >= (3, 11):
@@ -302,7 +303,7 @@ def load_study(spec: ProblemSpec) -> Study:
         static = spine_positions(strial, points)
         _check_length(spath, static, points)
     options = PlaneOptions(spec.plane.up, spec.plane.forward, spec.plane.planarity_warn_mm)
-    recordings = [Recording(n, t, sp, _rest_frames(spec, t)) for n, t, sp in zip(names, raws, spines)]
+    recordings = [Recording(n, t, sp, rest_frames(spec.reference.rest_seconds, t.rate_hz)) for n, t, sp in zip(names, raws, spines)]
     per, keys, frames = orient_recordings(recordings, [ts.subject for ts in spec.trials], spec.plane.per, options)
     plan = planarity([frames[k] for k in keys], spines, tuple(p.name for p in points), options.planarity_warn_mm)
     for row in plan.rows():
@@ -330,12 +331,13 @@ def orient_recordings(recordings: list[Recording], subjects: list[str], per_opti
                       options: PlaneOptions) -> tuple[dict[str, str], list[str], dict[str, SagittalFrame]]:
     """The sagittal frames of a study's recordings: how plane.per resolved
     (per subject), each recording's plane key, and the frames by key."""
-    per = resolve_plane_per(per_option, subjects, recordings, options)
+    known: dict[int, PlaneAxes] = {}
+    per = resolve_plane_per(per_option, subjects, recordings, options, known)
     keys = [_plane_key(per[subj], subj, r.name) for subj, r in zip(subjects, recordings)]
     groups: dict[str, list[int]] = {}
     for i, key in enumerate(keys):
         groups.setdefault(key, []).append(i)
-    return per, keys, orient_frames(groups, _people(keys, subjects), recordings, options)
+    return per, keys, orient_frames(groups, _people(keys, subjects), recordings, options, known)
 
 
 #: The base follows the bottom marker when it travels further than this from
@@ -388,23 +390,27 @@ PLACEMENT_DEG = 15.0
 PLACEMENT_M = 0.10
 
 
-def resolve_plane_per(option: str, subjects: list[str], recordings: list[Recording],
-                      options: PlaneOptions) -> dict[str, str]:
+def resolve_plane_per(option: str, subjects: list[str], recordings: list[Recording], options: PlaneOptions,
+                      known: dict[int, PlaneAxes] | None = None) -> dict[str, str]:
     """Per subject, "subject", "trial" or "study"; "auto" gives "subject"
-    when the subject's trials share one placement in the lab, else "trial"."""
+    when the subject's trials share one placement in the lab, else "trial".
+    The single-trial axes it finds go into ``known`` (by recording index)."""
     if option != "auto":
         return {s: option for s in subjects}
+    known = {} if known is None else known
     out = {}
     for subj in dict.fromkeys(subjects):
-        mine = [r for r, s in zip(recordings, subjects) if s == subj]
-        out[subj] = "subject" if len(mine) == 1 or _one_placement(mine, options) else "trial"
+        mine = [i for i, s in enumerate(subjects) if s == subj]
+        if len(mine) > 1:
+            known.update({i: trial_axes(recordings[i], options) for i in mine})
+        out[subj] = "subject" if len(mine) == 1 or _one_placement([recordings[i] for i in mine],
+                                                                   [known[i] for i in mine]) else "trial"
         if out[subj] == "trial":
             log.info("subject %s: trials placed differently in the lab; one sagittal plane per trial", subj)
     return out
 
 
-def _one_placement(recs: list[Recording], options: PlaneOptions) -> bool:
-    axes = [trial_axes(r, options) for r in recs]
+def _one_placement(recs: list[Recording], axes: list[PlaneAxes]) -> bool:
     rests = [np.nanmedian(r.spine[: max(1, r.rest_frames), 0], axis=0) for r in recs]
     for a, rest in zip(axes[1:], rests[1:]):
         if not np.array_equal(a.up, axes[0].up):
@@ -431,8 +437,9 @@ def _people(keys: list[str], subjects: list[str]) -> list[list[str]]:
     return [sorted(u, key=order.index) for u in units]
 
 
-def _rest_frames(spec: ProblemSpec, trial: Trial) -> int:
-    return max(1, int(round(spec.reference.rest_seconds * trial.rate_hz)))
+def rest_frames(rest_seconds: float, rate_hz: float) -> int:
+    """How many frames at a trial's start are its rest posture (at least one)."""
+    return max(1, int(round(rest_seconds * rate_hz)))
 
 
 def _plane_key(per: str, subject: str, trial: str) -> str:
@@ -488,7 +495,7 @@ def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial
     else:
         parts = []
         for t in trials:
-            parts.append(t.xy[:_rest_frames(spec, t.trial)])
+            parts.append(t.xy[:rest_frames(spec.reference.rest_seconds, t.trial.rate_hz)])
         stack = np.concatenate(parts)
     observed = (~np.isnan(stack)).sum(axis=0)
     ref = np.nansum(stack, axis=0) / np.maximum(observed, 1)

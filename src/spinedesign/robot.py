@@ -170,17 +170,10 @@ class TrialMotion:
     motion: str | None
     rate_hz: float
     q: np.ndarray
-    speed_cutoff_hz: float = HardwareSpec().speed_cutoff_hz
 
     @property
     def time_s(self) -> np.ndarray:
         return np.arange(len(self.q)) / self.rate_hz
-
-    @property
-    def speed_rad_s(self) -> np.ndarray:
-        """Joint speeds, (n_frames, n_joints), rad/s: :func:`joint_speed` of
-        this trial at the design's ``hardware.speed_cutoff_hz``."""
-        return joint_speed(self.q, self.rate_hz, self.speed_cutoff_hz)
 
 
 @dataclass(frozen=True)
@@ -296,8 +289,7 @@ def _build(d: _DesignFile, raw: dict, where: str) -> RobotDesign:
         if len({len(row) for row in m.angles_deg}) > 1:
             raise DataError(f"{where}: motion {m.trial!r}: angles_deg rows differ in length")
     motions = tuple(TrialMotion(m.trial, m.subject, m.motion, m.rate_hz,
-                                np.deg2rad(np.asarray(m.angles_deg, float).reshape(len(m.angles_deg), -1)),
-                                d.hardware.speed_cutoff_hz)
+                                np.deg2rad(np.asarray(m.angles_deg, float).reshape(len(m.angles_deg), -1)))
                     for m in d.motion)
     try:
         structure = Structure(len(names), tuple(d.robot.starts))

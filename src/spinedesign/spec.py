@@ -24,6 +24,7 @@ from markdown_it import MarkdownIt  # noqa: E402
 
 from . import __version__  # noqa: E402
 from .hardware import Sizing, bom_lines, bom_summary, joint_table, cut_lengths_m  # noqa: E402
+from .plane import axis_name  # noqa: E402
 from .robot import MIN_SPEED_FRAMES, RobotDesign, speed_method  # noqa: E402
 
 #: The plots of the sheet, by file name.
@@ -175,8 +176,7 @@ def _orientation_section(plane: dict) -> list[str]:
 
 
 def _axis_text(v: list[float]) -> str:
-    k = max(range(3), key=lambda i: abs(v[i]))
-    return f"{'+' if v[k] > 0 else '-'}{'xyz'[k]} ({', '.join(f'{x:.3f}' for x in v)})"
+    return f"{axis_name(np.asarray(v))} ({', '.join(f'{x:.3f}' for x in v)})"
 
 
 def _constraints_section(robot: RobotDesign, sizing: Sizing) -> list[str]:
