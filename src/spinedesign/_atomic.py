@@ -1,15 +1,14 @@
-"""Atomic writing, shared by every output: a file is rendered beside its
-target and moved onto it with ``os.replace``, so no reader ever sees half of
-it; a folder of outputs is rendered in a scratch folder and moved in name by
-name. Failures raise OutputError with one line naming the file."""
+"""Atomic writing of one file: it is rendered beside its target and moved
+onto it with ``os.replace``, so no reader ever sees half of it. Failures
+raise OutputError with one line naming the file. (A set of outputs is one
+transaction: :mod:`spinedesign.transaction`.)"""
 
 from __future__ import annotations
 
 import os
 import re
-import shutil
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 
 from .errors import OutputError
@@ -74,37 +73,3 @@ def _remove(tmp: str) -> None:
         os.unlink(tmp)
     except OSError:
         pass
-
-
-def claim_outputs(out: Path, names: Iterable[str], force: bool) -> None:
-    """Fail before any work if ``out`` is not a folder, or if an output
-    exists and ``force`` is not set (the message names it and --force)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: exists and is not a folder")
-    if not force:
-        for name in names:
-            if (out / name).exists():
-                raise OutputError(f"{out / name}: exists; use --force to overwrite")
-
-
-def scratch_folder(out: Path, tag: str) -> Path:
-    """A fresh hidden folder inside ``out`` to render outputs into."""
-    return Path(tempfile.mkdtemp(prefix=f".spinedesign-{tag}-", dir=out))
-
-
-def move_into(scratch: Path, out: Path, names: Iterable[str]) -> list[Path]:
-    """Move each rendered file or folder ``scratch/name`` onto ``out/name``
-    with ``os.replace``; an existing folder is swapped out first."""
-    written = []
-    for name in names:
-        target = out / name
-        if target.is_dir():
-            old = scratch_folder(out, "old")
-            os.replace(target, old / name)
-            os.replace(scratch / name, target)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(scratch / name, target)
-        written.append(target)
-    return written

@@ -325,9 +325,16 @@ def _newton(x, coef, pairs, bounds, vec, mat, state, max_iter, step_tol):
     return e, it, done
 
 
+@njit(cache=True)
+def n_chunks(n_prob):
+    """How many chunks ``n_prob`` problems are split into (warm starts and
+    scratch arrays are per chunk)."""
+    return min(n_prob, 256)
+
+
 @njit(cache=True, parallel=True)
 def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, bounds, pairs,
-          max_iter, step_tol, segment):
+          max_iter, step_tol, segment, converged, iterations, energy, first_chunk, end_chunk):
     """Minimise problems ``problems`` (K,) from u (K, n), in place, within
     ``bounds`` (2, n).
 
@@ -337,15 +344,17 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
     and ``segment`` (T,) puts both in one trial, problem k starts from
     whichever costs less of u[k] and the previous optimum (linearly
     extrapolated from the two previous optima when both are at hand).
-    Returns (converged (K,) bool, iterations (K,) int, energy (K,))."""
+    Fills converged (K,) bool, iterations (K,) int and energy (K,).
+
+    The problems are split into :func:`n_chunks` chunks (warm starts stay
+    within one); a call solves chunks ``first_chunk`` to ``end_chunk - 1``,
+    so that the caller can split the work into several calls, with the same
+    results, and answer a signal between them."""
     n_prob, n = u.shape
-    converged = np.zeros(n_prob, dtype=np.bool_)
-    iterations = np.zeros(n_prob, dtype=np.int64)
-    energy = np.zeros(n_prob)
-    n_chunks = min(n_prob, 256)
-    block = (n_prob + n_chunks - 1) // max(n_chunks, 1)
+    block = (n_prob + n_chunks(n_prob) - 1) // max(n_chunks(n_prob), 1)
     n_coef = 2 * alpha.shape[1] + 2 * n + 1
-    for chunk in prange(n_chunks):
+    for c in prange(end_chunk - first_chunk):
+        chunk = first_chunk + c
         vec = np.zeros((N_VEC, n))
         mat = np.zeros((N_MAT, n, n))
         coef = np.empty(n_coef)
@@ -377,18 +386,18 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
             converged[k] = ok
             iterations[k] = it
             energy[k] = e
-    return converged, iterations, energy
 
 
 @njit(cache=True, parallel=True)
-def energies(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, pairs):
-    """Cost of problems ``problems`` (K,) at u (K, n)."""
+def energies(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, pairs, out,
+             first_chunk, end_chunk):
+    """Cost of problems ``problems`` (K,) at u (K, n), into ``out`` (K,), for
+    the chunks ``first_chunk`` to ``end_chunk - 1`` (see :func:`solve`)."""
     n_prob, n = u.shape
-    out = np.empty(n_prob)
-    n_chunks = min(n_prob, 256)
-    block = (n_prob + n_chunks - 1) // max(n_chunks, 1)
+    block = (n_prob + n_chunks(n_prob) - 1) // max(n_chunks(n_prob), 1)
     n_coef = 2 * alpha.shape[1] + 2 * n + 1
-    for chunk in prange(n_chunks):
+    for c in prange(end_chunk - first_chunk):
+        chunk = first_chunk + c
         vec = np.zeros((N_VEC, n))
         mat = np.zeros((N_MAT, n, n))
         coef = np.empty(n_coef)
@@ -397,4 +406,3 @@ def energies(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, del
             _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef)
             x[:] = u[k]
             out[k] = _evaluate(x, coef, pairs, vec, mat, _G, _H, 0)
-    return out

@@ -34,7 +34,7 @@ from itertools import combinations
 
 import numpy as np
 
-from . import _kernels
+from . import _kernels, interrupt
 from .chain import Chain, Structure, forward
 
 log = logging.getLogger(__name__)
@@ -200,6 +200,17 @@ def _pair_table(n: int) -> np.ndarray:
     return np.ascontiguousarray(np.stack([b0, b1], axis=1).astype(np.int64))
 
 
+#: Compiled chunks per kernel call: about 0.1 s of work on a large batch, so
+#: Ctrl-C is answered quickly, and few enough calls that dispatch is negligible.
+_CHUNKS_PER_CALL = 32
+
+
+def _chunk_calls(n_prob: int) -> list[tuple[int, int]]:
+    """(first, end) kernel chunks of each call over ``n_prob`` problems."""
+    total = int(_kernels.n_chunks(n_prob))
+    return [(a, min(a + _CHUNKS_PER_CALL, total)) for a in range(0, total, _CHUNKS_PER_CALL)]
+
+
 @dataclass(frozen=True)
 class _Batch:
     """The per-(frame, structure) problems of chains with the same joint count.
@@ -243,15 +254,24 @@ class _Batch:
 
     def energy(self, u: np.ndarray) -> np.ndarray:
         """Cost at ccw relative angles u, shape (K, n) -> (K,), m^2."""
-        return _kernels.energies(np.ascontiguousarray(u, dtype=float), *self._tables(), _pair_table(self.n))
+        u = np.ascontiguousarray(u, dtype=float)
+        out = np.empty(u.shape[0])
+        for first, end in _chunk_calls(u.shape[0]):
+            with interrupt.deferred():
+                _kernels.energies(u, *self._tables(), _pair_table(self.n), out, first, end)
+        return out
 
     def solve(self, u0: np.ndarray, opts: SolverOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """Minimise every problem from u0 (K, n). Returns (u, energy,
         converged, max iterations)."""
         u = np.array(u0, dtype=float, order="C")
         bounds = np.ascontiguousarray(np.stack([self.lo, self.hi]))
-        conv, iters, energy = _kernels.solve(u, *self._tables(), bounds, _pair_table(self.n), opts.max_iter,
-                                             opts.step_tol_rad, self.segment)
+        k = u.shape[0]
+        conv, iters, energy = np.zeros(k, dtype=bool), np.zeros(k, dtype=np.int64), np.zeros(k)
+        for first, end in _chunk_calls(k):
+            with interrupt.deferred():  # a signal is answered between calls, never inside one
+                _kernels.solve(u, *self._tables(), bounds, _pair_table(self.n), opts.max_iter, opts.step_tol_rad,
+                               self.segment, conv, iters, energy, first, end)
         return u, energy, conv, int(iters.max(initial=0))
 
 

@@ -1,0 +1,104 @@
+"""Ctrl-C and SIGTERM: stop cleanly, at a point where nothing is half-done.
+
+The command line installs :func:`handlers`: SIGINT and SIGTERM then raise
+:class:`Interrupted` (a BaseException, so no ``except Exception`` in the
+library or in a dependency swallows it) in the main thread. Code that must
+not be interrupted in the middle (a compiled kernel, whose dispatcher turns
+an exception raised during its call into a SystemError; the swap of an
+output set) runs inside :func:`deferred`: a signal that arrives there is
+held and raised when the block ends.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+#: Exit codes of a command stopped by a signal (128 + the signal's number).
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+class Interrupted(BaseException):
+    """The user (SIGINT) or the system (SIGTERM) stopped the command.
+
+    ``outcome`` says what was left, for the one-line report ("nothing
+    written", "12 cases kept"); set by whoever knows.
+    """
+
+    def __init__(self, signum: int, outcome: str | None = None) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+        self.outcome = outcome
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_CODES.get(self.signum, 128 + self.signum)
+
+
+_held: list[int] = []
+_depth = 0
+
+
+def _handler(signum: int, frame) -> None:
+    if _depth > 0:
+        _held.append(signum)
+        return
+    raise Interrupted(signum)
+
+
+@contextmanager
+def handlers() -> Iterator[None]:
+    """Install the handlers for the block (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    # A signal the caller ignores stays ignored (a background job started by
+    # a script ignores Ctrl-C, as it should).
+    previous = {s: h for s in EXIT_CODES if (h := signal.getsignal(s)) is not signal.SIG_IGN}
+    for s in previous:
+        signal.signal(s, _handler)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        _held.clear()
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM during the block; raise the first one held after it."""
+    global _depth
+    _depth += 1
+    try:
+        yield
+    finally:
+        _depth -= 1
+    if _depth == 0 and _held:
+        signum = _held[0]
+        _held.clear()
+        raise Interrupted(signum)
+
+
+def run(main, argv: list[str] | None = None) -> int:
+    """Call ``main(argv)`` (a command line's entry point, imported inside) with
+    the handlers installed before the heavy imports start: Ctrl-C during
+    start-up is answered like Ctrl-C later."""
+    try:
+        with handlers():
+            return main(argv)
+    except Interrupted as exc:
+        import sys
+
+        print(f"spinedesign: interrupted; {exc.outcome or 'nothing written'}", file=sys.stderr)
+        return exc.exit_code
+
+
+def check() -> None:
+    """Raise a signal held so far (for loops that run deferred for long)."""
+    if _depth == 0 and _held:
+        signum = _held[0]
+        _held.clear()
+        raise Interrupted(signum)
