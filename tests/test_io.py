@@ -699,7 +699,6 @@ def convert_c3d(src: bytes, endian: str, int16_scale: float | None) -> bytes:
     ('>' gives processor 86, SGI/MIPS), optionally as int16 data with the given POINT:SCALE."""
     out = bytearray(src)
     processor = 86 if endian == ">" else 84
-    swap = endian == ">"
 
     def put(at: int, dtype: str, count: int, values=None) -> None:
         old = np.frombuffer(src[at:at + np.dtype(dtype).itemsize * count], dtype="<" + dtype)

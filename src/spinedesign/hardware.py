@@ -36,12 +36,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from importlib import resources
+from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from .errors import DataError
+from .io import excerpt, read_bounded
 from .problem import HardwareSpec
 from .robot import RobotDesign, joint_speed
 
@@ -68,6 +70,18 @@ CATALOG_COLUMNS: dict[str, str] = {
     "lever_arm_mm": "lever arm from the joint axis to the rod's line, mm",
     "travel_mm": "guide or damper travel, mm",
     "damping_n_s_per_m": "damper coefficient, N s/m",
+}
+
+#: Largest catalogue file read, bytes (the shipped one is 6 KiB).
+MAX_CATALOG_BYTES = 16 * 1024 ** 2
+
+#: Largest value of each numeric column (the smallest is 0): far beyond any
+#: part of a pneumatic spine, yet every force, mass, cost and speed derived
+#: from them stays finite and printable.
+CATALOG_LIMITS: dict[str, float] = {
+    "unit_mass_kg": 100.0, "unit_cost_eur": 1e6, "qty_per_joint": 1000, "mass_per_m_kg": 100.0,
+    "cost_per_m_eur": 1e6, "bore_mm": 1000.0, "rod_mm": 1000.0, "stroke_mm": 5000.0, "max_speed_mm_s": 1e5,
+    "max_pressure_mpa": 100.0, "lever_arm_mm": 1000.0, "travel_mm": 5000.0, "damping_n_s_per_m": 1e7,
 }
 
 #: Columns that each kind must fill (besides kind, part, description).
@@ -131,10 +145,9 @@ def load_catalog(path: str | Path | None = None) -> Catalog:
     Lines starting with '#' are comments. Raises DataError naming the file,
     line and column of the first problem."""
     p = Path(path) if path is not None else default_catalog_path()
-    if not p.is_file():
-        raise DataError(f"{p}: no such catalogue file")
+    data = read_bounded(p, "catalogue file", MAX_CATALOG_BYTES)  # a regular file, never a FIFO
     try:
-        table = pd.read_csv(p, comment="#", dtype={"kind": str, "part": str, "description": str})
+        table = pd.read_csv(BytesIO(data), comment="#", dtype={"kind": str, "part": str, "description": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise DataError(f"{p}: not a readable CSV catalogue ({' '.join(str(exc).split())})") from None
     missing = [c for c in CATALOG_COLUMNS if c not in table.columns]
@@ -151,20 +164,31 @@ def _check_rows(p: Path, table: pd.DataFrame) -> None:
         bad = values.isna() & table[c].notna()
         if bad.any():
             i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise DataError(f"{p} line {i + 2}, column {c}: {table[c].iloc[i]!r} is not a number")
+            raise DataError(f"{p} line {i + 2}, column {c}: {excerpt(table[c].iloc[i])} is not a number")
+        given = values.to_numpy(dtype=float)
+        with np.errstate(invalid="ignore"):
+            wrong = ~np.isnan(given) & ~((given >= 0) & (given <= CATALOG_LIMITS[c]))  # inf is wrong too
+        if wrong.any():
+            i = int(np.flatnonzero(wrong)[0])
+            raise DataError(f"{p} line {i + 2}, column {c}: {given[i]:g} is outside 0..{CATALOG_LIMITS[c]:g}")
+        if c == "qty_per_joint" and (given[~np.isnan(given)] % 1).any():
+            i = int(np.flatnonzero(~np.isnan(given) & (given % 1 != 0))[0])
+            raise DataError(f"{p} line {i + 2}, column {c}: {given[i]:g} is not a whole number of parts")
         table[c] = values
     for i, r in table.iterrows():
         line = f"{p} line {int(i) + 2}"
         if r["kind"] not in _NEEDS:
-            raise DataError(f"{line}, column kind: unknown kind {r['kind']!r} (expected {', '.join(_NEEDS)})")
+            raise DataError(f"{line}, column kind: unknown kind {excerpt(r['kind'])} "
+                            f"(expected {', '.join(_NEEDS)})")
         for c in _NEEDS[r["kind"]]:
             if not np.isfinite(r[c]) or r[c] < 0 or (r[c] == 0 and c not in ("unit_cost_eur", "unit_mass_kg")):
                 raise DataError(f"{line}, column {c}: a {r['kind']} needs a positive {c}, got {r[c]!r}")
         if r["kind"] == "cylinder" and r["rod_mm"] >= r["bore_mm"]:
-            raise DataError(f"{line}: cylinder {r['part']}: rod {r['rod_mm']:g} mm is not smaller than the bore")
+            raise DataError(f"{line}: cylinder {excerpt(r['part'])}: rod {r['rod_mm']:g} mm is not smaller than "
+                            "the bore")
     dup = table["part"].duplicated()
     if dup.any():
-        raise DataError(f"{p}: part {table['part'][dup].iloc[0]!r} is listed twice")
+        raise DataError(f"{p}: part {excerpt(table['part'][dup].iloc[0])} is listed twice")
     for kind in _NEEDS:
         if not (table["kind"] == kind).any():
             raise DataError(f"{p}: the catalogue has no {kind!r} part; every design needs one")

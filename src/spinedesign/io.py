@@ -118,6 +118,20 @@ of its markers from their median point) is more than 20x larger or smaller
 than the file's median, and the markers' (median) distance from the origin
 changed by more than 20x the same way. Frames with fewer than two markers, or
 with fewer than half the usual number, are not judged.
+
+Limits
+------
+Only regular files are read: a folder, FIFO, device or socket is refused by
+name after an ``os.stat`` (it is never opened, so a FIFO cannot block and
+``/dev/zero`` cannot be read without end); see :func:`check_regular_file`.
+A recording may be at most 2 GiB (:data:`MAX_RECORDING_BYTES`) and hold at
+most 2**25 marker samples, frames x points (:data:`MAX_SAMPLES`); counts
+stated in a header (C3D ``POINT:FRAMES``/``USED``, TRC ``NumFrames`` x
+``NumMarkers``, BVH ``Frames:``) are checked before anything is allocated.
+Rates must lie in 0.01..100000 Hz (:data:`RATE_RANGE_HZ`), a numeric unit in
+1e-9..1000 m (:data:`UNIT_RANGE_M`), and no coordinate may be more than
+10 km from the origin (:data:`MAX_COORDINATE_M`). A message quotes at most a
+short excerpt of the offending token (:func:`excerpt`), never a whole line.
 """
 
 from __future__ import annotations
@@ -127,6 +141,7 @@ import logging
 import math
 import os
 import re
+import stat
 import struct
 from collections.abc import Mapping
 from io import BytesIO, StringIO
@@ -203,22 +218,143 @@ def _fail(path: Path | str, what: str) -> DataError:
     return DataError(_one_line(f"{path}: {what}"))
 
 
+#: Characters of a file's text that a message may quote (see :func:`excerpt`).
+EXCERPT_CHARS = 24
+
+#: Largest recording read, bytes (2 GiB). A text recording that size holds
+#: about as many cells as :data:`MAX_SAMPLES` allows.
+MAX_RECORDING_BYTES = 2 * 1024 ** 3
+
+#: Most marker samples (frames x points) a recording may hold: 2**25, about
+#: 33.5 million (e.g. 40 markers for 2 h at 120 Hz). The positions then take
+#: 0.75 GiB (x, y, z as float64), and a reader holds about three such arrays
+#: at its peak. Counts stated in a header are checked against it before
+#: anything is allocated.
+MAX_SAMPLES = 2 ** 25
+
+#: Most cells (values between delimiters) and lines a text recording's data
+#: may have: a frame has about 3 cells per marker and a few more.
+_MAX_CELLS = 4 * MAX_SAMPLES
+_MAX_LINES = MAX_SAMPLES
+
+#: A BVH skeleton's HIERARCHY section is a few kilobytes; more is not a skeleton.
+_MAX_BVH_HIERARCHY_BYTES = 16 * 1024 ** 2
+
+#: Sampling rates accepted from a file or an override, Hz.
+RATE_RANGE_HZ = (0.01, 100_000.0)
+
+#: Metres per file unit accepted for a numeric unit (a nanometre to a kilometre).
+UNIT_RANGE_M = (1e-9, 1e3)
+
+#: A marker further than this from the lab origin (metres, after the unit is
+#: applied) is not a position: the file is corrupt or its units are wrong.
+MAX_COORDINATE_M = 1e4
+
+_FILE_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+               (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def excerpt(text: object, limit: int = EXCERPT_CHARS) -> str:
+    """A token of a file's text for an error message: quoted, at most
+    ``limit`` characters (then "..."), non-printable characters escaped.
+
+    Every message that quotes what a file holds goes through this, so that
+    no message echoes more of a file than the offending token's start.
+    """
+    text = str(text)
+    cut = len(text) > limit
+    shown = repr(text[:limit])
+    return shown + "..." if cut else shown
+
+
+def _size_text(n_bytes: int) -> str:
+    """A byte count as "2 GiB", "16 MiB", "3.5 KiB"."""
+    size = float(n_bytes)
+    for unit in ("bytes", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.3g} {unit}" if unit != "bytes" else f"{n_bytes} bytes"
+        size /= 1024
+    return f"{n_bytes} bytes"  # pragma: no cover
+
+
+def check_regular_file(path: str | os.PathLike, what: str = "file", max_bytes: int = MAX_RECORDING_BYTES,
+                       error: type[Exception] = DataError) -> int:
+    """Refuse, by name, anything but a readable regular file of at most ``max_bytes``.
+
+    Only ``os.stat`` is used (the file is never opened), so a FIFO cannot
+    block and a device (``/dev/zero``) cannot be read without end.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    what : str
+        What the file is, for messages ("file", "problem file", "catalogue
+        file", ...): ``"<path>: no such <what>"``.
+    max_bytes : int
+        Largest size accepted.
+    error : type
+        The :class:`~spinedesign.errors.SpineDesignError` subclass to raise.
+
+    Returns
+    -------
+    int
+        The file's size in bytes.
+    """
+    p = Path(path)
+    try:
+        info = os.stat(p)
+    except FileNotFoundError:
+        raise error(_one_line(f"{p}: no such {what}")) from None
+    except NotADirectoryError:
+        raise error(_one_line(f"{p}: no such {what} (a part of the path is not a folder)")) from None
+    except OSError as exc:
+        raise error(_one_line(f"{p}: cannot be read ({exc.strerror or exc})")) from None
+    if not stat.S_ISREG(info.st_mode):
+        kind = next((name for test, name in _FILE_KINDS if test(info.st_mode)), "not a file")
+        raise error(_one_line(f"{p}: not a regular file ({kind})"))
+    if not os.access(p, os.R_OK):
+        raise error(_one_line(f"{p}: cannot be read (permission denied)"))
+    if info.st_size > max_bytes:
+        raise error(_one_line(f"{p}: is {_size_text(info.st_size)}, more than the {_size_text(max_bytes)} "
+                              f"a {what} may be"))
+    return int(info.st_size)
+
+
+def read_bounded(path: str | os.PathLike, what: str = "file", max_bytes: int = MAX_RECORDING_BYTES,
+                 error: type[Exception] = DataError) -> bytes:
+    """The bytes of a regular file (see :func:`check_regular_file`), reading at
+    most ``max_bytes`` even if the file grows meanwhile (or, like the files
+    of /proc, states a size of 0)."""
+    check_regular_file(path, what, max_bytes, error)
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(max_bytes + 1)
+    except OSError as exc:
+        raise error(_one_line(f"{path}: cannot be read ({exc.strerror or exc})")) from None
+    if len(data) > max_bytes:
+        raise error(_one_line(f"{path}: is more than the {_size_text(max_bytes)} a {what} may be"))
+    return data
+
+
 def _check_readable(path: Path) -> None:
-    """Raise DataError unless ``path`` is an existing, readable regular file."""
-    if not path.exists():
-        raise _fail(path, "no such file")
-    if path.is_dir():
-        raise _fail(path, "is a directory, not a file")
-    if not os.access(path, os.R_OK):
-        raise _fail(path, "cannot be read (permission denied)")
+    """Raise DataError unless ``path`` is a readable regular file of at most
+    :data:`MAX_RECORDING_BYTES`."""
+    check_regular_file(path, "file", MAX_RECORDING_BYTES)
+
+
+def _check_samples(path: Path, n_frames: int, n_points: int, what: str = "") -> None:
+    """Raise DataError if ``n_frames x n_points`` exceeds :data:`MAX_SAMPLES` (before allocating them)."""
+    if n_frames * n_points > MAX_SAMPLES:
+        said = f"{what} " if what else ""
+        raise _fail(path, f"{said}{n_frames} frame(s) x {n_points} point(s) = {n_frames * n_points:,} samples, "
+                          f"more than the {MAX_SAMPLES:,} spinedesign reads from one recording; "
+                          "split it into shorter trials")
 
 
 def _read_text(path: Path) -> str:
     """Read a text file as UTF-8 (BOM allowed), falling back to Latin-1; line ends become "\\n"."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise _fail(path, f"cannot be read ({exc.strerror or exc})") from None
+    raw = read_bounded(path, "file", MAX_RECORDING_BYTES)
     if b"\x00" in raw[:4096]:
         raise _fail(path, "is a binary file, not text")
     try:
@@ -250,12 +386,14 @@ def _normalize_unit(value: str) -> str | None:
     return _UNIT_ALIASES.get(value.strip().lower())
 
 
-def _unit_override(units: object) -> str | None:
-    """Validate the caller's ``units=`` argument; return its unit label (or None).
+def check_units(units: object) -> str | None:
+    """Check a length unit as given by the caller (``units=``, ``--units``, a
+    trial's ``units`` key); return its unit label, or None for None.
 
     A named unit gives "mm", "cm", "m", "in" or "ft"; a positive number (or
-    numeric string, optionally followed by "m") of metres per file unit gives
-    ``"<number> m"``.
+    numeric string, optionally followed by "m") of metres per file unit,
+    within :data:`UNIT_RANGE_M`, gives ``"<number> m"``. Raises ValueError
+    saying what is wrong (without the value).
     """
     if units is None:
         return None
@@ -270,10 +408,21 @@ def _unit_override(units: object) -> str | None:
     elif isinstance(units, (int, float, np.integer, np.floating)) and not isinstance(units, (bool, np.bool_)):
         value = float(units)
     if value is None:
-        raise ProblemError(f"units={units!r}: unknown length unit (expected {_UNITS_EXPECTED})")
+        raise ValueError(f"unknown length unit (expected {_UNITS_EXPECTED})")
     if not (math.isfinite(value) and value > 0):
-        raise ProblemError(f"units={units!r}: a numeric unit must be a positive, finite number of metres per file unit")
+        raise ValueError("a numeric unit must be a positive, finite number of metres per file unit")
+    if not UNIT_RANGE_M[0] <= value <= UNIT_RANGE_M[1]:
+        raise ValueError(f"a numeric unit must be from {UNIT_RANGE_M[0]:g} to {UNIT_RANGE_M[1]:g} metres "
+                         "per file unit")
     return f"{value:.10g} m"
+
+
+def _unit_override(units: object) -> str | None:
+    """Validate the caller's ``units=`` argument (see :func:`check_units`); ProblemError if it is bad."""
+    try:
+        return check_units(units)
+    except ValueError as exc:
+        raise ProblemError(f"units={units!r}: {exc}") from None
 
 
 def _metres_per(unit: str) -> float:
@@ -307,11 +456,11 @@ def _resolve_units(path: Path, found: str | None, override: object, default: str
     if found is not None and str(found).strip():
         file_unit = _normalize_unit(str(found))
         if file_unit is None and unit is None:
-            raise _fail(path, f"unknown length unit {str(found).strip()[:20]!r} (expected mm, cm, m, in or ft; "
-                              "pass units=... to say what the numbers are)")
+            raise _fail(path, f"unknown length unit {excerpt(str(found).strip())} (expected mm, cm, m, in or ft; "
+                              "give the unit with --units or the trial's units key)")
     if unit is not None:
         if file_unit is not None and file_unit != unit:
-            log.warning("%s: file says units %r, using units=%r as requested", path, str(found).strip(), unit)
+            log.warning("%s: file says units %s, using units=%r as requested", path, excerpt(str(found).strip()), unit)
         return unit
     if file_unit is not None:
         return file_unit
@@ -319,9 +468,15 @@ def _resolve_units(path: Path, found: str | None, override: object, default: str
     return default
 
 
+def _rate_ok(rate_hz: float) -> bool:
+    """Whether a rate lies in :data:`RATE_RANGE_HZ` (False for NaN and infinities)."""
+    return RATE_RANGE_HZ[0] <= rate_hz <= RATE_RANGE_HZ[1]
+
+
 def _check_rate_override(rate_hz: float | None) -> None:
-    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ProblemError(f"rate_hz={rate_hz!r}: must be a positive number of Hz")
+    if rate_hz is not None and not _rate_ok(rate_hz):
+        raise ProblemError(f"rate_hz={rate_hz!r}: must be a number of Hz from {RATE_RANGE_HZ[0]:g} "
+                           f"to {RATE_RANGE_HZ[1]:g}")
 
 
 def _resolve_rate(path: Path, found: float | None, override: float | None) -> float:
@@ -331,12 +486,17 @@ def _resolve_rate(path: Path, found: float | None, override: float | None) -> fl
             log.warning("%s: file says %.6g Hz, using rate_hz=%.6g as requested", path, found, override)
         return float(override)
     if found is None or not math.isfinite(found) or found <= 0:
-        raise _fail(path, "no valid frame rate in the file (pass rate_hz=...)")
+        raise _fail(path, "no valid frame rate in the file (set the trial's rate_hz in a problem file)")
+    if not _rate_ok(found):
+        raise _fail(path, f"frame rate {found:.6g} Hz is outside {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz "
+                          "(set the trial's rate_hz in a problem file if the file is wrong)")
     return float(found)
 
 
 def _snap_rate(rate: float) -> float:
     """Round a rate derived from a printed period (e.g. 1/0.0333333) to an integer if within 1e-4."""
+    if not math.isfinite(rate):
+        return float(rate)
     nearest = round(rate)
     if nearest > 0 and abs(rate - nearest) <= 1e-4 * rate:
         return float(nearest)
@@ -362,8 +522,10 @@ def _rate_from_times(path: Path, times: np.ndarray, line_numbers: Sequence[int] 
         bad = int(np.flatnonzero(~np.isfinite(times))[0])
         raise _fail(path, f"time is blank or not a number at {where(bad)}")
     if times.size < 2:
-        raise _fail(path, "needs at least two frames to infer the rate from the time column (pass rate_hz=...)")
-    dt = np.diff(times)
+        raise _fail(path, "needs at least two frames to infer the rate from the time column "
+                          "(set the trial's rate_hz in a problem file)")
+    with np.errstate(over="ignore", invalid="ignore"):  # times of 1e308 step by inf
+        dt = np.diff(times)
     if np.any(dt <= 0):
         bad = int(np.flatnonzero(dt <= 0)[0]) + 1
         raise _fail(path, f"time is not strictly increasing at {where(bad)} ({times[bad - 1]:g} then {times[bad]:g})")
@@ -393,10 +555,12 @@ class _Rows:
         1-based line number in the file of each non-blank line.
     """
 
-    def __init__(self, text: str, first_line: int, delim: str | None) -> None:
+    def __init__(self, text: str, first_line: int, delim: str | None, path: Path | None = None) -> None:
         self.delim = delim
         self.data = text.encode("utf-8")
         self.raw = raw = np.frombuffer(self.data, dtype=np.uint8)
+        if path is not None:  # bound the position arrays below before making them
+            self._check_size(path, raw, delim)
         newlines = np.flatnonzero(raw == 10)
         starts = np.concatenate(([0], newlines + 1))
         ends = np.concatenate((newlines, [raw.size]))
@@ -424,6 +588,22 @@ class _Rows:
             self._delims = np.flatnonzero(raw == ord(delim))
             self._first_delim = np.searchsorted(self._delims, self.starts)
             self.fields = np.searchsorted(self._delims, self.ends) - self._first_delim + 1
+
+    @staticmethod
+    def _check_size(path: Path, raw: np.ndarray, delim: str | None) -> None:
+        """DataError if the block has more lines or cells than a recording of :data:`MAX_SAMPLES` needs."""
+        n_lines = int(np.count_nonzero(raw == 10))
+        if n_lines > _MAX_LINES:
+            raise _fail(path, f"has {n_lines:,} lines, more than the {_MAX_LINES:,} frames spinedesign reads "
+                              "from one recording; split it into shorter trials")
+        if delim is None:
+            content = ~_SPACE_BYTES[raw]
+            n_cells = int(np.count_nonzero(content[1:] & ~content[:-1]))
+        else:
+            n_cells = int(np.count_nonzero(raw == ord(delim)))
+        if n_cells > _MAX_CELLS:
+            raise _fail(path, f"has {n_cells:,} cells, more than a recording of {MAX_SAMPLES:,} marker samples "
+                              "holds; split it into shorter trials")
 
     def _has(self, starts: np.ndarray, ends: np.ndarray, wanted) -> np.ndarray:
         """For each non-empty byte range [start, end): does any byte satisfy ``wanted`` (vectorised)?"""
@@ -523,7 +703,8 @@ class _Rows:
                 try:
                     float(cell)
                 except ValueError:
-                    raise _fail(path, f"line {self.line_numbers[k]}, column {c + 1}: {cell[:40]!r} is not a number") from None
+                    raise _fail(path, f"line {self.line_numbers[k]}, column {c + 1}: {excerpt(cell)} "
+                                      "is not a number") from None
 
 
 # --------------------------------------------------------------------------
@@ -562,7 +743,9 @@ def _finish(
     if pos.shape[1] == 0:
         raise _fail(path, "contains no markers")
     scale = _metres_per(unit)
-    pos = pos * scale if scale != 1.0 else pos.copy()
+    with np.errstate(over="ignore"):
+        pos = pos * scale if scale != 1.0 else pos.copy()
+    _check_coordinates(path, labels, positions, pos)
     missing = ~np.isfinite(pos).all(axis=2)
     if zeros_are_missing:
         missing |= (pos == 0.0).all(axis=2)
@@ -587,6 +770,25 @@ def _finish(
     return trial
 
 
+def _check_coordinates(path: Path, labels: Sequence[str], as_read: np.ndarray, metres: np.ndarray) -> None:
+    """DataError if a finite coordinate is more than :data:`MAX_COORDINATE_M` from the origin in metres.
+
+    Such a value is no position in a capture volume: the file is corrupt or
+    its unit is wrong. (It would also overflow the distances computed later.)
+    """
+    with np.errstate(invalid="ignore"):
+        huge = np.abs(metres) > MAX_COORDINATE_M  # a coordinate made infinite by the unit is caught too
+    if not huge.any():
+        return
+    huge &= np.isfinite(np.asarray(as_read, dtype=np.float64))
+    if not huge.any():
+        return
+    frame, marker, axis = (int(i[0]) for i in np.nonzero(huge))
+    raise _fail(path, f"frame {frame + 1}, marker {excerpt(labels[marker])}: {'xyz'[axis]} = "
+                      f"{float(metres[frame, marker, axis]):.3g} m is no position in a capture volume (more than "
+                      f"{MAX_COORDINATE_M:g} m from the origin); the file is corrupt or its units are wrong")
+
+
 def _placeholder(index: int) -> str:
     """Name of the point at 0-based ``index`` whose label is empty in the file."""
     return f"(unnamed {index + 1})"
@@ -599,7 +801,7 @@ def _clean_labels(path: Path, labels: Sequence[str]) -> tuple[str, ...]:
         seen: set[str] = set()
         dups = sorted({lab for lab in out if lab in seen or seen.add(lab)})
         log.warning("%s: marker label(s) %s appear more than once; they cannot be used until renamed",
-                    path, ", ".join(repr(d) for d in dups[:5]) + (", ..." if len(dups) > 5 else ""))
+                    path, ", ".join(excerpt(d) for d in dups[:5]) + (", ..." if len(dups) > 5 else ""))
     return out
 
 
@@ -791,7 +993,8 @@ def read_trial(
         kind = _EXTENSIONS.get(p.suffix.lower(), "")
         if not kind:
             _check_readable(p)
-            raise _fail(p, f"unknown file type {p.suffix or '(no extension)'!r} (expected .c3d, .trc, .bvh or .csv, or pass a format)")
+            raise _fail(p, f"unknown file type {excerpt(p.suffix) if p.suffix else '(no extension)'}: recordings "
+                           "are recognised by extension: .c3d, .trc, .bvh, or .csv (a Motive export or a wide CSV)")
     _unit_override(units)
     _check_readable(p)
     if kind == "csv":
@@ -859,6 +1062,7 @@ def read_c3d(path: str | os.PathLike, units: str | float | None = None, rate_hz:
         stated_params = params
     else:
         file_params = _c3d_file_parameters(p, header)  # as written: ezc3d rewrites POINT:FRAMES to what it read
+        _c3d_check_stated_size(p, header, file_params if file_params is not None else {})
         n_long = _c3d_long_count(p, header, file_params) if file_params is not None else None
         if n_long is not None:  # POINT:FRAMES is a 16-bit word; ezc3d would stop at 65535 frames
             log.info("%s: POINT:FRAMES cannot count past 65535; reading the %d frames the file holds", p, n_long)
@@ -927,7 +1131,7 @@ def _c3d_read_ezc3d(path: Path, header: dict) -> tuple[Mapping, np.ndarray, np.n
             if header["processor"] == 84:
                 params, raw, residuals = _c3d_decode_raw(path, header, sequential=True)
             else:
-                _c3d_parameters(path, path.read_bytes(), header, sequential=True)
+                _c3d_parameters(path, read_bounded(path, "file", MAX_RECORDING_BYTES), header, sequential=True)
                 c3d = ezc3d.c3d(str(path), ignore_bad_formatting=True)
                 params = None
         except Exception as exc2:
@@ -1081,6 +1285,28 @@ def _c3d_check_complete(path: Path, header: dict, n_read: int, params: Mapping, 
         log.warning("%s: the file states %d frames but only %d could be read", path, stated, n_read)
 
 
+def _c3d_points_stated(header: dict, params: Mapping) -> int:
+    """Number of points per frame: POINT:USED, else the header's count."""
+    n_points = _c3d_int(_c3d_first(_c3d_group(params, "POINT"), "USED"))
+    return header["n_points"] if n_points is None else n_points
+
+
+def _c3d_check_stated_size(path: Path, header: dict, params: Mapping) -> None:
+    """Before ezc3d allocates anything: DataError if the frames x points the
+    file states exceed :data:`MAX_SAMPLES` (as truncated if its size cannot
+    even hold them)."""
+    stated = _c3d_frames_stated(header, params)
+    n_points = _c3d_points_stated(header, params)
+    if stated * n_points <= MAX_SAMPLES:
+        return
+    offset, frame_bytes, _ = _c3d_layout(header, params)
+    size = path.stat().st_size
+    if frame_bytes > 0 and size < offset + stated * frame_bytes:
+        room = max((size - offset) // frame_bytes, 0)
+        raise _fail(path, f"file is truncated (it states {stated} frames but has room for only {room})")
+    _check_samples(path, stated, n_points, "the file states")
+
+
 def _c3d_file_parameters(path: Path, header: dict) -> dict | None:
     """The parameter section as written in the file (integers and text only are reliable
     for DEC files), or None if it cannot be parsed here."""
@@ -1215,25 +1441,25 @@ def _c3d_parameters(path: Path, data: bytes, header: dict, sequential: bool = Fa
             end = body + 1 + (data[body] if body < len(data) else 0)
         elif gid > 0:
             if body + 2 > len(data):
-                raise _c3d_malformed(path, f"parameter {name[:20]!r} runs past the end of the file")
+                raise _c3d_malformed(path, f"parameter {excerpt(name)} runs past the end of the file")
             kind = struct.unpack("b", data[body:body + 1])[0]
             n_dims = data[body + 1]
             dims = list(data[body + 2:body + 2 + n_dims])
             at = body + 2 + n_dims
-            count = int(np.prod(dims)) if dims else 1
+            count = math.prod(dims)  # exact: a corrupt record's dimensions can overflow int64
             if kind not in (-1, 1, 2, 4):
-                raise _c3d_malformed(path, f"parameter {name[:20]!r} has an unknown data type")
+                raise _c3d_malformed(path, f"parameter {excerpt(name)} has an unknown data type")
             nbytes = abs(kind) * count
             if at + nbytes > len(data):
-                raise _c3d_malformed(path, f"parameter {name[:20]!r} runs past the end of the file")
+                raise _c3d_malformed(path, f"parameter {excerpt(name)} runs past the end of the file")
             chunk = data[at:at + nbytes]
             if kind == -1:
                 if len(dims) <= 1:
                     value: object = [chunk.decode("latin-1").rstrip(" \x00")]
                 else:
-                    width, n_strings = dims[0], int(np.prod(dims[1:]))
+                    width, n_strings = dims[0], math.prod(dims[1:])
                     value = [chunk[i * width:(i + 1) * width].decode("latin-1").rstrip(" \x00")
-                             for i in range(n_strings)]
+                             for i in range(n_strings)] if width else []
             elif kind == 1:
                 value = np.frombuffer(chunk, dtype=np.int8).astype(np.int64)
             elif kind == 2:
@@ -1279,10 +1505,7 @@ def _c3d_decode_raw(path: Path, header: dict, n_frames: int | None = None,
     residuals : np.ndarray
         Shape (1, n_points, n_frames); -1 where the sample is invalid.
     """
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise _fail(path, f"cannot be read ({exc.strerror or exc})") from None
+    data = read_bounded(path, "file", MAX_RECORDING_BYTES)
     params = _c3d_parameters(path, data, header, sequential=sequential)
     point = _c3d_group(params, "POINT")
     scale = header["scale"]
@@ -1299,6 +1522,7 @@ def _c3d_decode_raw(path: Path, header: dict, n_frames: int | None = None,
     stated = _c3d_frames_stated(header, params) if n_frames is None else n_frames
     room = max((len(data) - offset) // frame_bytes, 0) if frame_bytes else 0
     count = min(stated, room)
+    _check_samples(path, count, n_points)
     words = frame_bytes // bytes_per_value
     dtype = np.dtype(header["endian"] + ("f4" if scale < 0 else "i2"))
     values = np.frombuffer(data, dtype=dtype, count=count * words, offset=offset) if count else np.empty(0, dtype)
@@ -1359,10 +1583,13 @@ def read_trc(path: str | os.PathLike, units: str | float | None = None, rate_hz:
         raise _fail(p, f"file is truncated (header has {len(lines)} of 5 lines)")
     header = _trc_header(p, lines[1], lines[2])
     stated = header.get("NumMarkers")
+    stated_frames = _to_int(header.get("NumFrames"))
+    if stated_frames is not None and _to_int(stated) is not None:
+        _check_samples(p, max(stated_frames, 0), max(_to_int(stated), 0), "line 3 states")
     labels = _trc_labels(p, lines[3], _to_int(stated))
     n_markers = len(labels)
     if stated is not None and _to_int(stated) != n_markers:
-        raise _fail(p, f"line 4 names {n_markers} markers but NumMarkers is {stated}")
+        raise _fail(p, f"line 4 names {n_markers} markers but NumMarkers is {excerpt(stated)}")
 
     if n_markers and "X1" not in lines[4].split():
         raise _fail(p, "line 5 should hold the coordinate labels X1 Y1 Z1 X2 ...")
@@ -1371,10 +1598,11 @@ def read_trc(path: str | os.PathLike, units: str | float | None = None, rate_hz:
     if first_cell is None:
         raise _fail(p, "contains no frames")
     sample, _ = _take_lines(body, 1, first_cell.start())
-    rows = _Rows(body, 6, "\t" if "\t" in sample[0] else None)  # some writers use spaces; then no blank cells
+    rows = _Rows(body, 6, "\t" if "\t" in sample[0] else None, p)  # some writers use spaces; then no blank cells
     if rows.count == 0:
         raise _fail(p, "contains no frames")
     n_fields = 2 + 3 * n_markers
+    _check_samples(p, rows.count, n_markers)
     data = rows.parse(p, n_fields, range(n_fields))
     _trc_check_frame_count(p, header, rows.count)
 
@@ -1386,7 +1614,7 @@ def read_trc(path: str | os.PathLike, units: str | float | None = None, rate_hz:
         file_rate = _rate_from_times(p, times, rows.line_numbers)
     rate = _resolve_rate(p, file_rate, rate_hz)
     meta = {
-        "first_frame": int(data[0, 0]) if math.isfinite(data[0, 0]) else None,
+        "first_frame": _frame_number(data[0, 0]),
         "time_start_s": float(times[0]) if math.isfinite(times[0]) else 0.0,
         "trc_header": header,
     }
@@ -1394,10 +1622,16 @@ def read_trc(path: str | os.PathLike, units: str | float | None = None, rate_hz:
 
 
 def _to_int(value: str | None) -> int | None:
+    """A count as written in a header ("120", "120.0"), or None if it is not a finite number."""
     try:
         return int(float(value)) if value is not None else None
-    except ValueError:
+    except (ValueError, OverflowError):  # OverflowError: "inf", "1e400"
         return None
+
+
+def _frame_number(value: float) -> int | None:
+    """A frame number read from a data cell, or None if it is not a plausible one."""
+    return int(value) if math.isfinite(value) and abs(value) < 2 ** 53 else None
 
 
 def _to_float(value: str | None) -> float | None:
@@ -1475,7 +1709,7 @@ def write_trc(path: str | os.PathLike, trial: Trial, units: str = "mm") -> None:
         raise ProblemError(f"units={units!r}: unknown length unit (expected mm, cm or m)")
     for lab in trial.labels:
         if any(ch in lab for ch in "\t\r\n"):
-            raise MarkerError(f"{p}: marker label {lab!r} contains a tab or newline and cannot be written to TRC")
+            raise MarkerError(f"{p}: marker label {excerpt(lab)} contains a tab or newline and cannot be written to TRC")
     scale = 1.0 / _METRES_PER_UNIT[unit]
     n_frames, n_markers = trial.n_frames, trial.n_markers
     rate = f"{trial.rate_hz:.10g}"
@@ -1527,7 +1761,7 @@ def read_motive_csv(path: str | os.PathLike, units: str | float | None = None, r
     if not text or text.isspace():
         raise _fail(p, "file is empty")
     lines, _ = _take_lines(text, 41)
-    first_row = next(csv.reader([lines[0]]), [])
+    first_row = _csv_cells(p, lines[0], 1)
     if not first_row or not first_row[0].strip().startswith(_MOTIVE_MAGIC):
         raise _fail(p, "is not a Motive CSV export (line 1 does not start with 'Format Version')")
     header = _motive_metadata(first_row)
@@ -1539,9 +1773,10 @@ def read_motive_csv(path: str | os.PathLike, units: str | float | None = None, r
     frame_col = next((j for j, c in enumerate(axis_row) if c.strip().lower() == "frame"), 0)
 
     _, data_at = _take_lines(text, axis_index + 1)
-    data_rows = _Rows(text[data_at:], axis_index + 2, ",")
+    data_rows = _Rows(text[data_at:], axis_index + 2, ",", p)
     if data_rows.count == 0:
         raise _fail(p, "contains no frames")
+    _check_samples(p, data_rows.count, len(markers))
     cols = [frame_col, time_col] + [c for _, xyz in markers for c in xyz]
     data = data_rows.parse(p, n_fields, cols)
     _motive_check_frame_count(p, header, data_rows.count)
@@ -1555,12 +1790,20 @@ def read_motive_csv(path: str | os.PathLike, units: str | float | None = None, r
         file_rate = _rate_from_times(p, times, data_rows.line_numbers)
     rate = _resolve_rate(p, file_rate, rate_hz)
     meta = {
-        "first_frame": int(data[0, 0]) if math.isfinite(data[0, 0]) else None,
+        "first_frame": _frame_number(data[0, 0]),
         "time_start_s": float(times[0]) if math.isfinite(times[0]) else 0.0,
         "motive_header": header,
         "motive_marker_types": kinds,
     }
     return _finish(p, "motive", labels, positions, unit, rate, up_axis=None, meta=meta)
+
+
+def _csv_cells(path: Path, line: str, line_no: int) -> list[str]:
+    """The cells of one CSV header line; DataError naming the line if it is not CSV."""
+    try:
+        return next(csv.reader([line]), [])
+    except csv.Error as exc:  # e.g. a field longer than the csv module's limit
+        raise _fail(path, f"line {line_no} is not a CSV row ({exc})") from None
 
 
 def _motive_metadata(first_row: list[str]) -> dict[str, str]:
@@ -1592,7 +1835,7 @@ def _motive_label_rows(path: Path, lines: list[str]) -> tuple[dict[str, list[str
         line = lines[index]
         if not line.strip():
             continue
-        cells = next(csv.reader([line]), [])
+        cells = _csv_cells(path, line, index + 1)
         head = [c.strip() for c in cells[:2]]
         if head and head[0] == "Frame":
             rows["axis"] = cells
@@ -1658,11 +1901,12 @@ def _motive_marker_columns(path: Path, rows: dict[str, list[str]], n_fields: int
             log.warning("%s: no measured Marker columns; using the rigid-body/bone markers' expected positions", path)
     if not found:
         types = sorted({c.strip() for c in rows["Type"][2:] if c.strip()})
-        raise _fail(path, f"has no Marker position columns (types found: {', '.join(types)[:120] or 'none'})")
+        found_types = excerpt(", ".join(types), 40) if types else "none"
+        raise _fail(path, f"has no Marker position columns (types found: {found_types})")
     markers = []
     for name, slots in found:
         if len(slots) != 3:
-            raise _fail(path, f"marker {name[:40]!r} lacks {'/'.join(a for a in 'XYZ' if a not in slots)} columns")
+            raise _fail(path, f"marker {excerpt(name)} lacks {'/'.join(a for a in 'XYZ' if a not in slots)} columns")
         markers.append((name, [slots["X"], slots["Y"], slots["Z"]]))
     return markers, kinds
 
@@ -1740,13 +1984,23 @@ def read_bvh(path: str | os.PathLike, units: str | float | None = None, rate_hz:
     motion = _BVH_MOTION.search(text)
     if motion is None:
         raise _fail(p, "file is truncated (no MOTION section)")
+    if motion.start() > _MAX_BVH_HIERARCHY_BYTES:
+        raise _fail(p, f"the HIERARCHY section is {_size_text(motion.start())}, more than the "
+                       f"{_size_text(_MAX_BVH_HIERARCHY_BYTES)} a skeleton may take")
     lines = text[:motion.start()].split("\n")
     nodes, n_channels = _bvh_hierarchy(p, lines)
     motion_line = len(lines)  # 1-based line number of the MOTION line
     n_frames, frame_time, values = _bvh_motion(p, text, motion.end(), motion_line, n_channels)
-    positions = _bvh_forward_kinematics(nodes, values)
+    _check_samples(p, n_frames, len(nodes))
+    with np.errstate(over="ignore", invalid="ignore"):
+        positions = _bvh_forward_kinematics(nodes, values)
+    if not np.isfinite(positions).all():
+        raise _fail(p, "OFFSET or position channel values are too large: the joint positions overflow")
     unit = _resolve_units(p, None, units, default="cm")
-    rate = _resolve_rate(p, _snap_rate(1.0 / frame_time), rate_hz)
+    if rate_hz is None and not _rate_ok(1.0 / frame_time):
+        raise _fail(p, f"Frame Time {frame_time:.6g} s is a rate outside {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} "
+                       "Hz (set the trial's rate_hz in a problem file if the file is wrong)")
+    rate = _resolve_rate(p, _snap_rate(1.0 / frame_time) if _rate_ok(1.0 / frame_time) else None, rate_hz)
     meta = {"frame_time_s": frame_time, "parents": [nodes[n.parent].name if n.parent is not None else None for n in nodes]}
     return _finish(p, "bvh", [n.name for n in nodes], positions, unit, rate, up_axis="+y", meta=meta,
                    zeros_are_missing=False)
@@ -1788,9 +2042,12 @@ def _bvh_hierarchy(path: Path, lines: Sequence[str]) -> tuple[list[_BvhNode], in
     def number(what: str) -> float:
         tok, line_no = take(what)
         try:
-            return float(tok)
+            value = float(tok)
         except ValueError:
-            raise _fail(path, f"line {line_no}: expected {what}, found {tok[:40]!r}") from None
+            value = math.nan
+        if not math.isfinite(value):
+            raise _fail(path, f"line {line_no}: expected {what}, found {excerpt(tok)}")
+        return value
 
     while pos < len(tokens):
         tok, line_no = take("a keyword")
@@ -1802,7 +2059,7 @@ def _bvh_hierarchy(path: Path, lines: Sequence[str]) -> tuple[list[_BvhNode], in
             nodes.append(_BvhNode(name, stack[-1] if stack else None))
             stack.append(len(nodes) - 1)
             if take("'{'")[0] != "{":
-                raise _fail(path, f"line {line_no}: expected '{{' after {tok} {name}")
+                raise _fail(path, f"line {line_no}: expected '{{' after {key} {excerpt(name)}")
         elif key == "END":
             if not stack:
                 raise _fail(path, f"line {line_no}: End Site outside any joint")
@@ -1820,15 +2077,15 @@ def _bvh_hierarchy(path: Path, lines: Sequence[str]) -> tuple[list[_BvhNode], in
             if not stack or nodes[stack[-1]].is_end:
                 raise _fail(path, f"line {line_no}: CHANNELS outside a joint")
             count_tok, _ = take("a channel count")
-            if not count_tok.isdigit():
-                raise _fail(path, f"line {line_no}: bad channel count {count_tok[:20]!r}")
+            if not (count_tok.isascii() and count_tok.isdigit() and len(count_tok) <= 6):
+                raise _fail(path, f"line {line_no}: bad channel count {excerpt(count_tok)}")
             node = nodes[stack[-1]]
             node.first_channel = n_channels
             for _ in range(int(count_tok)):
                 ch, ch_line = take("a channel name")
                 name = ch[0].upper() + ch[1:].lower() if ch else ch
                 if name not in _BVH_CHANNELS:
-                    raise _fail(path, f"line {ch_line}: unknown channel {ch[:30]!r}")
+                    raise _fail(path, f"line {ch_line}: unknown channel {excerpt(ch)}")
                 node.channels.append(name)
             n_channels += len(node.channels)
         elif key == "}":
@@ -1836,7 +2093,7 @@ def _bvh_hierarchy(path: Path, lines: Sequence[str]) -> tuple[list[_BvhNode], in
                 raise _fail(path, f"line {line_no}: unbalanced '}}'")
             stack.pop()
         else:
-            raise _fail(path, f"line {line_no}: unexpected {tok[:40]!r} in HIERARCHY")
+            raise _fail(path, f"line {line_no}: unexpected {excerpt(tok)} in HIERARCHY")
     if stack:
         raise _fail(path, f"hierarchy is not closed ({len(stack)} missing '}}')")
     if not nodes:
@@ -1874,10 +2131,15 @@ def _bvh_motion(path: Path, text: str, after: int, motion_line: int, n_channels:
     frame_time = _to_float(m_time.group(1)) if m_time else None
     if frame_time is None or not math.isfinite(frame_time) or frame_time <= 0:
         raise _fail(path, f"line {head[1][0]}: expected 'Frame Time: <seconds>' with a positive value")
-    n_frames = int(m_frames.group(1))
+    digits = m_frames.group(1).lstrip("0") or "0"
+    if len(digits) > 18:  # int() would refuse thousands of digits
+        raise _fail(path, f"line {head[0][0]}: Frames: states a {len(digits)}-digit count, more than the "
+                          f"{MAX_SAMPLES:,} samples spinedesign reads from one recording")
+    n_frames = int(digits)
     if n_frames == 0:
         raise _fail(path, "contains no frames (Frames: 0)")
-    rows = _Rows(text[pos:], line_no, None)
+    _check_samples(path, n_frames, max(1, math.ceil(n_channels / 3)), f"line {head[0][0]} states")
+    rows = _Rows(text[pos:], line_no, None, path)
     if rows.count < n_frames:
         raise _fail(path, f"file is truncated (Frames: {n_frames}, found {rows.count} frame lines)")
     if rows.count > n_frames:
@@ -2016,11 +2278,12 @@ def read_wide_csv(path: str | os.PathLike, units: str | float | None = None, rat
         break
     if header_text is None:
         raise _fail(p, "has no header row")
-    columns = [c.strip() for c in next(csv.reader([header_text]), [])]
+    columns = [c.strip() for c in _csv_cells(p, header_text, line_no)]
     labels, xyz_cols = _wide_csv_columns(p, line_no, columns)
-    rows = _Rows(text[pos:], line_no + 1, ",")
+    rows = _Rows(text[pos:], line_no + 1, ",", p)
     if rows.count == 0:
         raise _fail(p, "contains no frames")
+    _check_samples(p, rows.count, len(labels))
     data = rows.parse(p, len(columns), [0] + xyz_cols)
     times = data[:, 0]
     file_rate = _rate_from_times(p, times, rows.line_numbers) if rate_hz is None or rows.count > 1 else None
@@ -2044,14 +2307,14 @@ def _wide_csv_columns(path: Path, line_no: int, columns: list[str]) -> tuple[lis
         ``3 * len(labels)`` column indices, x/y/z of each marker in turn.
     """
     if not columns or columns[0].lower() not in _TIME_NAMES:
-        raise _fail(path, f"line {line_no}: first column must be 'time' (found {columns[0][:40] if columns else ''!r})")
+        raise _fail(path, f"line {line_no}: first column must be 'time' (found {excerpt(columns[0] if columns else '')})")
     found: list[tuple[str, dict[str, int]]] = []
     by_name: dict[str, list[int]] = {}
     for j, name in enumerate(columns[1:], 1):
         marker, sep, axis = name.rpartition("_")
         axis = axis.lower()
         if not sep or not marker.strip() or axis not in ("x", "y", "z"):
-            raise _fail(path, f"line {line_no}: column {name[:40]!r} is not <marker>_x, _y or _z")
+            raise _fail(path, f"line {line_no}: column {excerpt(name)} is not <marker>_x, _y or _z")
         marker = marker.strip()
         slots = by_name.setdefault(marker, [])
         k = next((k for k in slots if axis not in found[k][1]), None)
@@ -2065,7 +2328,7 @@ def _wide_csv_columns(path: Path, line_no: int, columns: list[str]) -> tuple[lis
     labels, cols = [], []
     for marker, slots in found:
         if len(slots) != 3:
-            raise _fail(path, f"marker {marker[:40]!r} lacks {', '.join(marker[:40] + '_' + a for a in 'xyz' if a not in slots)}")
+            raise _fail(path, f"marker {excerpt(marker)} lacks {', '.join(excerpt(marker + '_' + a) for a in 'xyz' if a not in slots)}")
         labels.append(marker)
         cols.extend(slots[a] for a in "xyz")
     return labels, cols

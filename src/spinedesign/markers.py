@@ -175,7 +175,11 @@ def spine_positions(trial: Trial, points: tuple[SpinePoint, ...]) -> np.ndarray:
 
 
 def _list(labels: tuple[str, ...], most: int = 12) -> str:
-    shown = ", ".join(labels[:most])
+    """At most ``most`` of a file's labels; a long or unprintable one as a short quoted excerpt."""
+    from .io import EXCERPT_CHARS, excerpt
+
+    shown = ", ".join(lab if len(lab) <= EXCERPT_CHARS and lab.isprintable() else excerpt(lab)
+                      for lab in labels[:most])
     return shown + (f", ... ({len(labels)} in all)" if len(labels) > most else "")
 
 

@@ -9,18 +9,22 @@ read, in metres, projected to the sagittal plane and checked.
 from __future__ import annotations
 
 import logging
+import re
 import sys
+import unicodedata
 from dataclasses import dataclass, replace
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import DataError, ProblemError
+from .names import check_study_names
 from .fit import FitData
 from .search import Group
-from .io import read_trial
+from .io import RATE_RANGE_HZ, check_units, read_bounded, read_trial
 from .markers import SpinePoint, parse_markers, spine_length, spine_positions
 from .plane import (Planarity, PlaneAxes, PlaneOptions, Recording, SagittalFrame, orient_frames, planarity,
                     trial_axes)
@@ -38,8 +42,25 @@ log = logging.getLogger(__name__)
 SPINE_LENGTH_RANGE_M = (0.10, 1.50)
 
 
+#: Largest problem file read, bytes: a problem lists trials, a few lines each.
+MAX_PROBLEM_BYTES = 4 * 1024 ** 2
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: no key takes inf or nan (TOML writes them as inf, nan).
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# Upper bounds of the numeric keys. Each is far beyond any spine or prototype
+# yet keeps every derived number (frames, forces, speeds) finite and printable.
+#: Masses carried by the spine, kg.
+MAX_MASS_KG = 100.0
+#: The smoothness weight: fits saturate by 1e4 (the motion is frozen) and the
+#: solver still converges at 1e15 on the planted chain, but not at 1e20.
+MAX_SMOOTH = 1e6
+#: Joint-centre depth, mm: 500 mm converges on the bundled study; fits
+#: degrade from 5 m (the start is half the depth in).
+MAX_DEPTH_MM = 500.0
 
 
 class TrialSpec(_Strict):
@@ -50,8 +71,14 @@ class TrialSpec(_Strict):
     motion: str | None = None
     name: str | None = None
     format: Literal["c3d", "trc", "motive", "bvh", "csv"] | None = None
-    units: str | float | None = None  # mm, cm, m, in, ft, or metres per file unit (checked by the reader)
-    rate_hz: float | None = Field(default=None, gt=0)
+    units: str | float | None = None  # mm, cm, m, in, ft, or metres per file unit (io.UNIT_RANGE_M)
+    rate_hz: float | None = Field(default=None, ge=RATE_RANGE_HZ[0], le=RATE_RANGE_HZ[1])
+
+    @field_validator("units", mode="before")
+    @classmethod
+    def _known_unit(cls, v: object) -> object:
+        check_units(v)
+        return v
 
 
 class PlaneSpec(_Strict):
@@ -65,12 +92,12 @@ class PlaneSpec(_Strict):
     forward: str = "auto"
     per: Literal["auto", "subject", "trial", "study"] = "auto"
     base: Literal["auto", "fixed", "follow"] = "auto"
-    planarity_warn_mm: float = Field(default=15.0, gt=0)
+    planarity_warn_mm: float = Field(default=15.0, gt=0, le=1000)
 
 
 class ReferenceSpec(_Strict):
     kind: Literal["mean", "rest", "static"] = "rest"
-    rest_seconds: float = Field(default=0.5, gt=0)
+    rest_seconds: float = Field(default=0.5, gt=0, le=60)
     static_file: str | None = None
 
     @model_validator(mode="after")
@@ -82,10 +109,10 @@ class ReferenceSpec(_Strict):
 
 class ConstraintSpec(_Strict):
     max_joints: int = Field(default=4, ge=1, le=24)
-    min_link_mm: float = Field(default=100.0, ge=0)
+    min_link_mm: float = Field(default=100.0, ge=0, le=1000)
     joint_range_deg: tuple[float, float] = (-3.0, 17.0)
-    max_depth_mm: float = Field(default=80.0, ge=0)
-    max_speed_deg_s: float | None = Field(default=None, gt=0)
+    max_depth_mm: float = Field(default=80.0, ge=0, le=MAX_DEPTH_MM)
+    max_speed_deg_s: float | None = Field(default=None, gt=0, le=36000)  # 100 turns a second
 
     @field_validator("joint_range_deg")
     @classmethod
@@ -100,13 +127,21 @@ class ConstraintSpec(_Strict):
 
 class SearchSpec(_Strict):
     mode: Literal["design", "paper"] = "design"
-    tolerance_pct: float = Field(default=10.0, ge=0)
+    tolerance_pct: float = Field(default=10.0, ge=0, le=1000)
     objective: Literal["sum", "worst_trial"] = "sum"
-    smooth: float = Field(default=0.0, ge=0)
-    shape_weight: float = Field(default=0.01, gt=0)
+    smooth: float = Field(default=0.0, ge=0, le=MAX_SMOOTH)
+    shape_weight: float = Field(default=0.01, gt=0, le=MAX_SMOOTH)
     joints: str | None = None
     verify: bool = False
     per_subject: bool = False
+
+    @field_validator("joints")
+    @classmethod
+    def _named(cls, v: str | None) -> str | None:
+        if v is not None and not v.strip():
+            raise ValueError("names no joint; give the top marker below each joint, e.g. SACR+T12, "
+                             "or leave it out to search")
+        return v
 
 
 class HardwareSpec(_Strict):
@@ -120,14 +155,14 @@ class HardwareSpec(_Strict):
     (see :func:`spinedesign.robot.joint_speed`); a cut-off at or above a
     trial's Nyquist frequency leaves that trial unfiltered."""
 
-    pressure_mpa: float = Field(default=0.5, gt=0)
-    safety_factor: float = Field(default=2.0, ge=1)
-    head_kg: float = Field(default=1.0, ge=0)
-    head_offset_mm: float = Field(default=120.0, ge=0)
-    arms_kg: float = Field(default=1.0, ge=0)
-    skin_kg_per_m: float = Field(default=0.5, ge=0)
-    module_allowance_mm: float = Field(default=20.0, ge=0)
-    speed_cutoff_hz: float = Field(default=6.0, gt=0)
+    pressure_mpa: float = Field(default=0.5, gt=0, le=10)
+    safety_factor: float = Field(default=2.0, ge=1, le=100)
+    head_kg: float = Field(default=1.0, ge=0, le=MAX_MASS_KG)
+    head_offset_mm: float = Field(default=120.0, ge=0, le=2000)
+    arms_kg: float = Field(default=1.0, ge=0, le=MAX_MASS_KG)
+    skin_kg_per_m: float = Field(default=0.5, ge=0, le=MAX_MASS_KG)
+    module_allowance_mm: float = Field(default=20.0, ge=0, le=1000)
+    speed_cutoff_hz: float = Field(default=6.0, gt=0, le=1000)
     catalog: str | None = None
 
 
@@ -145,6 +180,17 @@ class ProblemSpec(_Strict):
     sweep: dict[str, Any] = Field(default_factory=dict)  # spinedesign sweep: dotted key -> values
     base_dir: str = "."
 
+    @field_validator("name")
+    @classmethod
+    def _label(cls, v: str) -> str:
+        """The study's label, shown in one-line messages and titles (its
+        output folder is its :func:`.names.file_stem`): one line, not blank."""
+        if not v.strip():
+            raise ValueError("the study needs a name that is not blank")
+        if any(unicodedata.category(ch) == "Cc" for ch in v):
+            raise ValueError(f"{v!r} contains a control character; give the study a one-line name")
+        return v
+
     def resolve(self, path: str) -> Path:
         p = Path(path).expanduser()
         return p if p.is_absolute() else Path(self.base_dir) / p
@@ -154,10 +200,9 @@ def read_problem(path: str | Path) -> ProblemSpec:
     """Read and validate a problem file; relative paths in it are relative to
     the file. Raises ProblemError with one line naming the file and the key."""
     p = Path(path)
-    if not p.is_file():
-        raise ProblemError(f"{p}: no such problem file")
+    data = read_bounded(p, "problem file", MAX_PROBLEM_BYTES, ProblemError)  # a regular file, never a FIFO
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        raw = tomllib.loads(data.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ProblemError(f"{p}: not valid TOML ({exc})") from None
     raw.setdefault("base_dir", str(p.resolve().parent))
@@ -165,15 +210,45 @@ def read_problem(path: str | Path) -> ProblemSpec:
     return problem_from_dict(raw, where=str(p))
 
 
-def problem_from_dict(raw: dict, where: str = "problem") -> ProblemSpec:
-    """Validate a problem given as a dict (as from TOML)."""
+def problem_from_dict(raw: dict, where: str = "problem", flags: Mapping[str, str] | None = None) -> ProblemSpec:
+    """Validate a problem given as a dict (as from TOML).
+
+    A bad value gives one line: ``"<where>: <key>: <what is wrong>"``, or,
+    when ``flags`` says the key was set on the command line (dotted key ->
+    the option as typed, e.g. ``{"constraints.max_depth_mm": "--max-depth
+    inf"}``; ``trials.*.units`` stands for every trial's units),
+    ``"<option>: <what is wrong> (<key>)"``.
+    """
     try:
         return ProblemSpec.model_validate(raw)
     except ValidationError as exc:
         err = exc.errors()[0]
         loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
-        msg = err["msg"].removeprefix("Value error, ")
+        msg = _plain(err["msg"])
+        flag = _flag_of(loc, flags or {})
+        if flag is not None:
+            raise ProblemError(f"{flag}: {msg} ({loc})") from None
         raise ProblemError(f"{where}: {loc}: {msg}") from None
+
+
+#: pydantic's wording, as the messages say it.
+_PLAIN = (("Value error, ", ""), ("Input should be less than or equal to", "must be at most"),
+          ("Input should be greater than or equal to", "must be at least"),
+          ("Input should be greater than", "must be more than"), ("Input should be less than", "must be less than"),
+          ("Input should be a finite number", "must be a finite number"), ("Input should be", "must be"))
+
+
+def _plain(msg: str) -> str:
+    for old, new in _PLAIN:
+        msg = msg.replace(old, new)
+    return msg
+
+
+def _flag_of(loc: str, flags: Mapping[str, str]) -> str | None:
+    """The command-line option that set the key at ``loc`` (or the key holding it), if any."""
+    key = re.sub(r"(?<=^trials\.)\d+(?=\.)", "*", loc)
+    holders = [dotted for dotted in flags if key == dotted or key.startswith(dotted + ".")]
+    return flags[max(holders, key=len)] if holders else None
 
 
 @dataclass(frozen=True)
@@ -296,6 +371,7 @@ def load_study(spec: ProblemSpec) -> Study:
         raws.append(trial)
         spines.append(spine)
     _check_unique(names)
+    check_study_names(names, [p.name for p in points])  # one file per trial, one model name per marker
     static = None
     if spec.reference.kind == "static":
         spath = spec.resolve(spec.reference.static_file or "")
