@@ -123,7 +123,7 @@ def test_existing_outputs_need_force(planted_files, tmp_path, capsys):
     assert code == 2 and "--force" in err and "structures.csv" in err
     assert (out / "structures.csv").read_bytes() == before
     assert run(args + ["--force"], capsys)[0] == 0
-    assert not [p for p in out.iterdir() if p.name.startswith(".spinedesign-")]
+    assert not [p for p in out.iterdir() if p.name.startswith(".spinedesign-") and p.name != ".spinedesign-manifest.json"]
 
 
 # --------------------------------------------------------------------------- #

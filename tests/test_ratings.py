@@ -444,7 +444,7 @@ def test_write_analysis(known, tmp_path):
         write_analysis(out, res, ratings)
     assert "ratings_summary.csv" in str(exc.value) and "use --force" in str(exc.value)
     assert write_analysis(out, res, ratings, force=True) == paths
-    assert not list(out.glob(".*"))
+    assert [p.name for p in out.glob(".*")] == [".spinedesign-manifest.json"]  # no scratch left
 
 
 def test_plot_subset_of_scales(known, tmp_path):

@@ -34,6 +34,7 @@ from matplotlib.axes import Axes
 from PIL import Image
 
 from ._atomic import atomic_write
+from .names import plot_text
 
 matplotlib.use("Agg")  # after importing pyplot is fine: pyplot picks its backend on first use
 
@@ -245,7 +246,7 @@ def _comparison_figure(measured, robot, joints, rate_hz, limits, title, links=No
         ax.tick_params(labelsize=7)
     left.set_ylabel("y up (mm)", fontsize=8)
     if title:
-        fig.suptitle(title, fontsize=10)
+        fig.suptitle(plot_text(title), fontsize=10)  # titles carry trial names: a $ is text
     meas_line, = left.plot([], [], "-o", color="k", lw=1.5, ms=3)
     link_line, = right.plot([], [], "-", color="0.55", lw=3.0, solid_capstyle="round")
     robot_line, = right.plot([], [], "-o", color="tab:blue", lw=2.0, ms=2)
@@ -297,7 +298,7 @@ def _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links=No
     ax.set_xlabel("x forward (mm)")
     ax.set_ylabel("y up (mm)")
     if title:
-        ax.set_title(title)
+        ax.set_title(plot_text(title))
     ax.legend(loc="best", fontsize=7)
     fig.tight_layout()
     return fig

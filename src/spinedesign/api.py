@@ -14,19 +14,20 @@ from .chain import Structure
 from .design import Design, check_design, make_design, make_free_design
 from .design_fit import DesignOptions, fit_design
 from .design_search import DesignSearchOptions, DesignSearchResult, search_designs
-from .errors import DataError, OutputError, ProblemError, SizingError
-from ._atomic import claim_outputs
-from .export import EXPORT_KINDS, export_names, write_exports
+from .errors import DataError, ProblemError, SizingError
+from .export import EXPORT_KINDS, export_names, render_exports
 from .hardware import Catalog, Sizing, load_catalog, size_robot
 from .fit import SolverOptions
 from .io import read_trial, summarize
 from .markers import parse_markers, spine_length, spine_positions
+from .names import file_stem
 from .plane import PlaneOptions, Recording, axis_label, planarity
 from .problem import (ProblemSpec, ReferenceSpec, Study, load_study, orient_recordings, problem_from_dict,
                       read_problem, resolve_base, rest_frames)
-from .report import check_output_dir, design_dict, write_outputs
+from .report import OUTPUT_FILES, design_dict, render_outputs
 from .robot import RobotDesign, design_from_dict, load_design
 from .search import SearchOptions, SearchResult, search_structures
+from .transaction import OutputSet
 
 log = logging.getLogger(__name__)
 
@@ -88,23 +89,34 @@ def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
     if overrides.subject_per_file and not (inputs and inputs[0].suffix.lower() != ".toml"):
         raise ProblemError("--subject-per-file applies to recording files given on the command line; "
                            "a problem file names each trial's subject")
-    raw = _apply(raw, overrides)
-    return problem_from_dict(raw, where="options")
+    raw, flags = _apply(raw, overrides)
+    return problem_from_dict(raw, where="options", flags=flags)
 
 
-def _apply(raw: dict, o: Overrides) -> dict:
+def _apply(raw: dict, o: Overrides) -> tuple[dict, dict[str, str]]:
+    """The problem with the command-line settings on top, and which keys they
+    set (dotted key -> the option as typed, for messages)."""
+    def typed(flag: str, value) -> str:
+        if isinstance(value, tuple):
+            value = ",".join(f"{v:g}" for v in value)
+        return f"{flag} {value:g}" if isinstance(value, float) else f"{flag} {value!r}"
+
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+    flags: dict[str, str] = {}
     for key in ("plane", "reference", "constraints", "search"):
         raw.setdefault(key, {})
     if o.markers is not None:
         raw["markers"] = o.markers
+        flags["markers"] = typed("--markers", o.markers)
     if o.joint_range_deg is not None:
         raw["constraints"]["joint_range_deg"] = tuple(o.joint_range_deg)
+        flags["constraints.joint_range_deg"] = typed("--joint-range", tuple(o.joint_range_deg))
     if o.reference is not None:
         kind, _, file = o.reference.partition(":")
         if kind not in ("mean", "rest", "static") or (kind == "static") != bool(file):
             raise ProblemError(f"--reference {o.reference!r}: expected mean, rest or static:FILE")
         raw["reference"]["kind"] = kind
+        flags["reference.kind"] = flags["reference.static_file"] = typed("--reference", o.reference)
         if file:
             raw["reference"]["static_file"] = str(Path(file).resolve())
     choices = (("plane", "base", "--base", o.base, ("auto", "fixed", "follow")),
@@ -116,21 +128,27 @@ def _apply(raw: dict, o: Overrides) -> dict:
             if value not in allowed:
                 raise ProblemError(f"{flag} {value!r}: expected {', '.join(allowed[:-1])} or {allowed[-1]}")
             raw[section][key] = value.replace("-", "_")
-    copies = (("constraints", "max_joints", o.max_joints), ("constraints", "min_link_mm", o.min_link_mm),
-              ("constraints", "max_depth_mm", o.max_depth_mm), ("constraints", "max_speed_deg_s", o.max_speed_deg_s),
-              ("reference", "rest_seconds", o.rest_seconds), ("plane", "up", o.up), ("plane", "forward", o.forward),
-              ("search", "tolerance_pct", o.tolerance_pct), ("search", "smooth", o.smooth),
-              ("search", "joints", o.joints), ("search", "verify", o.verify),
-              ("search", "per_subject", o.per_subject))
-    for section, key, value in copies:
+            flags[f"{section}.{key}"] = typed(flag, value)
+    copies = (("constraints", "max_joints", "--max-joints", o.max_joints),
+              ("constraints", "min_link_mm", "--min-link", o.min_link_mm),
+              ("constraints", "max_depth_mm", "--max-depth", o.max_depth_mm),
+              ("constraints", "max_speed_deg_s", "--max-speed", o.max_speed_deg_s),
+              ("reference", "rest_seconds", "--rest-seconds", o.rest_seconds), ("plane", "up", "--up", o.up),
+              ("plane", "forward", "--forward", o.forward), ("search", "tolerance_pct", "--tolerance", o.tolerance_pct),
+              ("search", "smooth", "--smooth", o.smooth), ("search", "joints", "--joints", o.joints),
+              ("search", "verify", "--verify", o.verify), ("search", "per_subject", "--per-subject", o.per_subject))
+    for section, key, flag, value in copies:
         if value is not None:
             raw[section][key] = value
+            flags[f"{section}.{key}"] = typed(flag, value)
     if o.units is not None:
         raw["trials"] = [dict(t, units=o.units) for t in raw["trials"]]
+        flags["trials.*.units"] = typed("--units", o.units)
     if o.catalog is not None:
         raw.setdefault("hardware", {})
         raw["hardware"] = dict(raw["hardware"] or {}, catalog=str(Path(o.catalog).resolve()))
-    return raw
+        flags["hardware.catalog"] = typed("--catalog", o.catalog)
+    return raw, flags
 
 
 def orientation_lines(study: Study) -> list[str]:
@@ -213,19 +231,18 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     the design, check it against its constraints, size its actuators and
     write every output, the manufacturing ones included (default
     ``results/<study>/``)."""
-    out = Path(out) if out is not None else Path("results") / spec.name
-    check_output_dir(out, force)
-    claim_outputs(out, export_names(["all"]), force)
+    out = Path(out) if out is not None else Path("results") / file_stem(spec.name)
     catalog = study_catalog(spec)
-    study = load_study(spec)
-    result = search_study(study, progress)
-    design = dimension(study, result)
-    record, robot, sizing = finish(study, result, design, catalog, allow_shortfall)
-    try:
-        written = write_outputs(out, study, result, design, force, record)
-        written += write_exports(robot, sizing, ["all"], out, force)
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    # The output set is opened before the search: a folder that cannot be
+    # written, or outputs that exist without --force, are answered at once.
+    with OutputSet(out, OUTPUT_FILES + tuple(export_names(["all"])), force, replace_set=True) as outputs:
+        study = load_study(spec)
+        result = search_study(study, progress)
+        design = dimension(study, result)
+        record, robot, sizing = finish(study, result, design, catalog, allow_shortfall)
+        render_outputs(outputs.scratch, study, result, design, record)
+        render_exports(robot, sizing, ["all"], outputs.scratch)
+        written = outputs.commit()
     return OptimizeOutcome(study, result, design, out, tuple(written), sizing)
 
 
@@ -341,7 +358,7 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
     if spec.search.mode == "paper" and (spec.search.joints or spec.search.verify):
         raise ProblemError("--joints and --verify need --mode design")
     cases = plan_cases(spec, list(chosen.values()))
-    out = Path(out) if out is not None else Path("results") / f"{spec.name}-sweep"
+    out = Path(out) if out is not None else Path("results") / file_stem(f"{spec.name}-sweep")
     return run_sweep(cases, out, options or SweepOptions(), progress, force)
 
 
@@ -361,13 +378,11 @@ def export(kind: str, design_path: Path, out: Path | None = None, force: bool = 
         raise ProblemError(f"export kind {kind!r}: expected one of {', '.join(EXPORT_KINDS)}")
     robot = load_design(design_path)
     out = Path(out) if out is not None else Path(design_path).parent
-    claim_outputs(out, export_names([kind]), force)
-    cat = load_catalog(catalog if catalog is not None else robot.hardware.catalog)
-    sizing = sized(robot, cat, allow_shortfall)
-    try:
-        written = write_exports(robot, sizing, [kind], out, force)
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    with OutputSet(out, export_names([kind]), force) as outputs:
+        cat = load_catalog(catalog if catalog is not None else robot.hardware.catalog)
+        sizing = sized(robot, cat, allow_shortfall)
+        render_exports(robot, sizing, [kind], outputs.scratch)
+        written = outputs.commit()
     return ExportOutcome(robot, sizing, out, tuple(written))
 
 

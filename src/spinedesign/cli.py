@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 from pathlib import Path
 from typing import Optional
@@ -15,19 +16,27 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.markup import escape as esc
+from rich.text import Text
 
-from . import __version__, api
+from . import __version__, api, interrupt
 from .errors import SolverError, SpineDesignError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Design simple robotic spines for androids from human motion capture.")
-out_console = Console()
-err_console = Console(stderr=True)
+out_console = Console(emoji=False)
+err_console = Console(stderr=True, emoji=False)
 
 
 class _OneLine(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
-        err_console.print(f"[yellow]warning:[/] {record.getMessage()}", highlight=False, markup=True, soft_wrap=True)
+        _warn(record.getMessage())
+
+
+def _warn(text: str) -> None:
+    """One warning line; the text is printed as it is (no markup, no emoji codes)."""
+    err_console.print(Text("warning:", style="yellow") + Text(f" {text}"), highlight=False, emoji=False,
+                      soft_wrap=True)
 
 
 def _setup_logging(verbose: bool) -> None:
@@ -152,7 +161,7 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
         counts = {k: sum(s.status == k for s in r.scores) for k in ("fitted", "bounded out", "screened out",
                                                                     "infeasible")}
         settled = " (" + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ")"
-    out_console.print(f"[bold]{o.study.name}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
+    out_console.print(f"[bold]{esc(o.study.name)}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
                       f"{len(o.study.marker_names)} markers; {len(r.scores)} structures{settled} "
                       f"in {r.elapsed_s:.2f} s")
     for line in api.orientation_lines(o.study):
@@ -162,14 +171,14 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
         table.add_column(col, justify="right" if col != "joints" else "left")
     for n, s in sorted(r.best.items()):
         mark = " *" if s.structure == r.chosen.structure else ""
-        table.add_row(str(n), s.label + mark, f"{s.fit.rms_m * 1000:.3f}", f"{s.fit.max_m * 1000:.2f}")
+        table.add_row(str(n), esc(s.label) + mark, f"{s.fit.rms_m * 1000:.3f}", f"{s.fit.max_m * 1000:.2f}")
     out_console.print(table)
-    links = ", ".join(f"{link.start}-{link.end} {link.length_m * 1000:.0f} mm" for link in d.links)
-    out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{d.label}[/], RMS {d.rms_m * 1000:.3f} mm; "
+    links = ", ".join(f"{esc(link.start)}-{esc(link.end)} {link.length_m * 1000:.0f} mm" for link in d.links)
+    out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{esc(d.label)}[/], RMS {d.rms_m * 1000:.3f} mm; "
                       f"links {links}")
     if o.sizing is not None:
         _print_sizing(o.sizing)
-    out_console.print(f"wrote {len(o.written)} files to {o.out}/")
+    out_console.print(f"wrote {len(o.written)} files to {o.out}/", markup=False)
 
 
 def _print_sizing(sizing) -> None:
@@ -177,11 +186,11 @@ def _print_sizing(sizing) -> None:
     for col in ("joint", "cylinder", "lever_mm", "stroke_mm", "needs_met"):
         table.add_column(col)
     for s in sizing.joints:
-        table.add_row(f"{s.joint} ({s.site})", s.cylinder.part, f"{s.lever.lever_arm_mm:g}",
+        table.add_row(esc(f"{s.joint} ({s.site})"), esc(s.cylinder.part), f"{s.lever.lever_arm_mm:g}",
                       f"{s.stroke_needed_m * 1000:.1f} of {s.cylinder.stroke_mm:g}", "yes" if s.ok else "NO")
     out_console.print(table)
     for text in sizing.shortfalls:
-        err_console.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
+        _warn(text)
 
 
 @app.command()
@@ -199,7 +208,8 @@ def export(
     _setup_logging(False)
     o = api.export(kind, design, out, force, catalog, allow_shortfall)
     _print_sizing(o.sizing)
-    out_console.print(f"wrote {len(o.written)} outputs to {o.out}/: {', '.join(p.name for p in o.written)}")
+    out_console.print(f"wrote {len(o.written)} outputs to {o.out}/: {', '.join(p.name for p in o.written)}",
+                      markup=False)
 
 
 @app.command()
@@ -215,12 +225,19 @@ def inspect(
 ) -> None:
     """List markers, rate, frames, units, gaps and planarity of recordings."""
     _setup_logging(False)
+    if units is not None:
+        from .io import check_units
+
+        try:
+            check_units(units)
+        except ValueError as exc:
+            raise SpineDesignError(f"--units {units!r}: {exc}") from None
     infos = api.inspect(list(files), markers, up, forward, units=units)
     if as_json:
         out_console.print_json(json.dumps(infos))
         return
     for info in infos:
-        out_console.print(f"[bold]{info['source']}[/]: {info['format']}, {info['n_frames']} frames at "
+        out_console.print(f"[bold]{esc(info['source'])}[/]: {info['format']}, {info['n_frames']} frames at "
                           f"{info['rate_hz']:g} Hz ({info['duration_s']:.2f} s), units {info['file_units']}, "
                           f"up {info['up_axis'] or 'not stated'}, {info['n_markers']} markers, "
                           f"{info['missing_fraction'] * 100:.1f}% missing")
@@ -228,7 +245,7 @@ def inspect(
         for col in ("marker", "missing_%", "longest_gap_s"):
             table.add_column(col)
         for lab, m in info["markers"].items():
-            table.add_row(lab, f"{m['missing_fraction'] * 100:.1f}", f"{m['longest_gap_s']:.3f}")
+            table.add_row(esc(lab), f"{m['missing_fraction'] * 100:.1f}", f"{m['longest_gap_s']:.3f}")
         out_console.print(table)
         if "planarity" in info:
             verdict = "planar" if info["planar"] else "NOT planar"
@@ -242,7 +259,7 @@ def inspect(
                               f"spine length {info['spine_length_mm']:.0f} mm", markup=False)
             for row in info["planarity"]:
                 out_console.print(f"  {row['marker']}: out-of-plane RMS {row['out_of_plane_rms_mm']:.1f} mm, "
-                                  f"in-plane range {row['in_plane_range_mm']:.0f} mm")
+                                  f"in-plane range {row['in_plane_range_mm']:.0f} mm", markup=False)
 
 
 @app.command()
@@ -303,13 +320,13 @@ def sweep(
     searches = f"{o.units} search{'es' if o.units != 1 else ''}"
     out_console.print(f"sweep: {len(o.cases)} cases in {searches}; {o.reused} already done, "
                       f"{o.computed} computed in {o.elapsed_s:.1f} s; "
-                      + ", ".join(f"{v} {k}" for k, v in sorted(status.items())))
+                      + ", ".join(f"{v} {k}" for k, v in sorted(status.items())), markup=False)
     for text in o.warnings[:10]:
-        err_console.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
+        _warn(text)
     for row in o.table[o.table.status != "ok"].head(5).itertuples():
-        err_console.print(f"[yellow]warning:[/] case {row.case}: {row.status}: {row.reason}", highlight=False,
-                          soft_wrap=True)
-    out_console.print(f"wrote {', '.join(p.name for p in o.written)} and cases/ to {o.written[0].parent}/")
+        _warn(f"case {row.case}: {row.status}: {row.reason}")
+    out_console.print(f"wrote {', '.join(p.name for p in o.written)} and cases/ to {o.written[0].parent}/",
+                      markup=False)
 
 
 @app.command()
@@ -326,7 +343,7 @@ def animate(
 
     _setup_logging(False)
     written = media.write_animations(design, out, list(trial or []), fps, force, mp4)
-    out_console.print(f"wrote {len(written)} files to {written[0].parent}/")
+    out_console.print(f"wrote {len(written)} files to {written[0].parent}/", markup=False)
 
 
 @app.command()
@@ -348,7 +365,7 @@ def study(
     written = media.prepare_study(design, out, seed, raters, list(trial or []), fps, force)
     n = len(list((written[0]).glob("*.gif")))
     out_console.print(f"wrote {n} stimuli, the rating sheet and its key (keep key.csv from the raters) "
-                      f"to {written[0].parent}/")
+                      f"to {written[0].parent}/", markup=False)
 
 
 @app.command()
@@ -371,9 +388,9 @@ def ratings(
     for col in ("scale", "n_blocks", "chi2", "p", "kendall_w"):
         table.add_column(col)
     for row in analysis.friedman.itertuples():
-        table.add_row(row.scale, str(row.n_blocks), f"{row.chi2:.2f}", f"{row.p:.3g}", f"{row.kendall_w:.2f}")
+        table.add_row(esc(str(row.scale)), str(row.n_blocks), f"{row.chi2:.2f}", f"{row.p:.3g}", f"{row.kendall_w:.2f}")
     out_console.print(table)
-    out_console.print(f"wrote {len(written)} files to {written[0].parent}/")
+    out_console.print(f"wrote {len(written)} files to {written[0].parent}/", markup=False)
 
 
 @app.command()
@@ -383,15 +400,24 @@ def version() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: one line and exit code 2 for every input error."""
+    """Entry point: one line and exit code 2 for every input error; one line
+    and 130 (Ctrl-C) or 143 (SIGTERM) when stopped."""
+    try:
+        with interrupt.handlers():
+            return _run(argv)
+    except interrupt.Interrupted as exc:
+        _error(f"interrupted; {exc.outcome or 'nothing written'}", prefix="spinedesign")
+        return exc.exit_code
+
+
+def _run(argv: list[str] | None) -> int:
     try:
         app(args=argv, standalone_mode=False)
     except SpineDesignError as exc:
         _error(str(exc))
         return 2
-    except typer.Abort:
-        _error("aborted")
-        return 130
+    except (typer.Abort, KeyboardInterrupt):  # a SIGINT that arrived before the handlers
+        raise interrupt.Interrupted(signal.SIGINT) from None
     except typer.TyperException as exc:  # usage errors: unknown option, bad value
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         if type(exc).__name__ == "NoArgsIsHelpError" or not message.strip():
@@ -404,8 +430,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _error(text: str) -> None:
-    err_console.print(f"spinedesign: error: {' '.join(text.split())}", highlight=False, markup=False,
+def _error(text: str, prefix: str = "spinedesign: error") -> None:
+    err_console.print(f"{prefix}: {' '.join(text.split())}", highlight=False, markup=False, emoji=False,
                       soft_wrap=True)
 
 

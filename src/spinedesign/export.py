@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import datetime
 import re
-import shutil
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass
@@ -32,8 +31,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._atomic import claim_outputs, move_into, scratch_folder
+from .transaction import OutputSet
 from .hardware import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table
+from .names import check_file_names, check_model_names, file_stem, model_name, text_cells
 from .robot import RobotDesign
 from .spec import PLOT_FILES, build_spec, links_table
 
@@ -100,7 +100,15 @@ def _segment_pitch(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float, f
 
 
 def _safe(name: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)
+    """A study or marker name as a URDF, MJCF and OpenSim name (see :mod:`.names`)."""
+    return model_name(name)
+
+
+def _marker_names(robot: RobotDesign) -> list[str]:
+    """The markers' model names; the study refused names that clean to one
+    when it loaded, so two equal ones here are a bug, never a silent duplicate."""
+    check_model_names(robot.marker_names, error=ValueError)
+    return [_safe(m) for m in robot.marker_names]
 
 
 def _xml_bytes(root: ET.Element) -> bytes:
@@ -168,12 +176,12 @@ def urdf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
         ET.SubElement(joint, "limit", lower=f"{lo:.9g}", upper=f"{hi:.9g}", effort=f"{s.effort_nm:.6g}",
                       velocity=f"{s.velocity_rad_s:.6g}")
         ET.SubElement(joint, "dynamics", damping=f"{_joint_damping(sizing, j):.6g}", friction="0")
-    for i, marker in enumerate(robot.marker_names):
+    for i, marker in enumerate(_marker_names(robot)):
         a = int(robot.structure.link_of_marker[i])
-        ET.SubElement(root, "link", name=f"marker_{_safe(marker)}")
-        fixed = ET.SubElement(root, "joint", name=f"marker_{_safe(marker)}_fixed", type="fixed")
+        ET.SubElement(root, "link", name=f"marker_{marker}")
+        fixed = ET.SubElement(root, "joint", name=f"marker_{marker}_fixed", type="fixed")
         ET.SubElement(fixed, "parent", link=names[a])
-        ET.SubElement(fixed, "child", link=f"marker_{_safe(marker)}")
+        ET.SubElement(fixed, "child", link=f"marker_{marker}")
         ET.SubElement(fixed, "origin", xyz=_f(_z_up(robot.markers[i] - _origin(robot, a))), rpy="0 0 0")
     return _xml_bytes(root)
 
@@ -193,6 +201,7 @@ def mjcf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", pos="0 -1.5 1.5", dir="0 1 -1")
     bodies = body_masses(robot, sizing)
+    sites = _marker_names(robot)
     parent = world
     for a in range(robot.n_joints + 1):
         pos = _origin(robot, a) - (_origin(robot, a - 1) if a > 0 else np.zeros(2))
@@ -213,9 +222,9 @@ def mjcf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
         if length > 1e-6:
             ET.SubElement(body, "geom", name=f"extrusion_{a}", pos=_f(_z_up(mid)), euler=f"0 {pitch:.9g} 0",
                           size=_f([_EXTRUSION_SIDE_M / 2, _EXTRUSION_SIDE_M / 2, length / 2]), mass="0")
-        for i_m, marker in enumerate(robot.marker_names):
+        for i_m, marker in enumerate(sites):
             if int(robot.structure.link_of_marker[i_m]) == a:
-                ET.SubElement(body, "site", name=_safe(marker), pos=_f(_z_up(robot.markers[i_m] - _origin(robot, a))))
+                ET.SubElement(body, "site", name=marker, pos=_f(_z_up(robot.markers[i_m] - _origin(robot, a))))
         parent = body
     actuators = ET.SubElement(root, "actuator")
     for s in sizing.joints:
@@ -282,9 +291,9 @@ def osim_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
                       _y_up(robot.centres[j] - _origin(robot, j)))
         _offset_frame(frames, f"{child}_offset", f"/bodyset/{child}", np.zeros(3))
     markers = _sub(_sub(model, "MarkerSet", name="markerset"), "objects")
-    for i, name in enumerate(robot.marker_names):
+    for i, name in enumerate(_marker_names(robot)):
         a = int(robot.structure.link_of_marker[i])
-        marker = _sub(markers, "Marker", name=_safe(name))
+        marker = _sub(markers, "Marker", name=name)
         _sub(marker, "socket_parent_frame", f"/bodyset/{names[a]}")
         _sub(marker, "location", _f(_y_up(robot.markers[i] - _origin(robot, a))))
         _sub(marker, "fixed", "true")
@@ -314,7 +323,8 @@ def trajectory_table(robot: RobotDesign, sizing: Sizing, trial: int) -> pd.DataF
 
 
 def trajectory_file_name(trial: str) -> str:
-    return f"{_safe(trial)}.csv"
+    """The replay table's file name in ``trajectories/`` (see :func:`.names.file_stem`)."""
+    return f"{file_stem(trial)}.csv"
 
 
 # --------------------------------------------------------------------------- #
@@ -363,9 +373,8 @@ def _render(kind: str, robot: RobotDesign, sizing: Sizing, scratch: Path) -> Non
     elif kind == "trajectories":
         folder = scratch / "trajectories"
         folder.mkdir()
+        check_file_names([m.trial for m in robot.motions], error=ValueError)  # refused on load: a bug here
         names = [trajectory_file_name(m.trial) for m in robot.motions]
-        if len(set(names)) != len(names):
-            raise ValueError("two trials map to the same trajectory file name")
         for k, name in enumerate(names):
             trajectory_table(robot, sizing, k).to_csv(folder / name, index=False)
     else:  # pragma: no cover - kinds are checked by the caller
@@ -387,6 +396,7 @@ def _write_xlsx(path: Path, sheets: dict[str, pd.DataFrame]) -> None:
     with pd.ExcelWriter(raw, engine="openpyxl") as writer:
         for name, df in sheets.items():
             df.to_excel(writer, sheet_name=name, index=False)
+        text_cells(writer.book)  # a marker named "=HYPERLINK(...)" stays text, never a live formula
         writer.book.properties.created = fixed
         writer.book.properties.modified = fixed
     with zipfile.ZipFile(raw) as src, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as dst:
@@ -400,19 +410,16 @@ def _write_xlsx(path: Path, sheets: dict[str, pd.DataFrame]) -> None:
     raw.unlink()
 
 
+def render_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[str, ...], folder: Path) -> None:
+    """Render ``kinds`` (or ``all``) into ``folder``."""
+    chosen = list(EXPORT_FILES) if "all" in kinds else [k for k in EXPORT_FILES if k in kinds]
+    for kind in chosen:
+        _render(kind, robot, sizing, folder)
+
+
 def write_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[str, ...], out: Path,
                   force: bool = False) -> list[Path]:
-    """Render ``kinds`` into a scratch folder beside ``out``, then move each
-    file in with ``os.replace``: nothing is ever half-written."""
-    names = export_names(kinds)
-    claim_outputs(out, names, force)
-    out.mkdir(parents=True, exist_ok=True)
-    scratch = scratch_folder(out, "export")
-    try:
-        chosen = list(EXPORT_FILES) if "all" in kinds else [k for k in EXPORT_FILES if k in kinds]
-        for kind in chosen:
-            _render(kind, robot, sizing, scratch)
-        written = move_into(scratch, out, names)
-        return written
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    """Write ``kinds`` into ``out`` as one set (see :mod:`spinedesign.transaction`)."""
+    with OutputSet(out, export_names(kinds), force) as outputs:
+        render_exports(robot, sizing, kinds, outputs.scratch)
+        return outputs.commit()

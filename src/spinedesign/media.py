@@ -16,16 +16,16 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import animate, ratings
-from ._atomic import claim_outputs, move_into, scratch_folder
+from .transaction import OutputSet
 from .chain import Chain, forward
 from .errors import DataError, ProblemError
+from .names import file_stem
 from .problem import Study, load_study, problem_from_dict
 from .robot import RobotDesign, load_design
 
@@ -61,12 +61,16 @@ def _pick_trials(robot: RobotDesign, names: list[str] | None) -> list[int]:
     return out
 
 
+def animation_file(trial: str, suffix: str) -> str:
+    """The file name of a trial's animation (``suffix`` ``.gif``, ``.mp4`` or
+    ``_stroboscope.png``): its :func:`.names.file_stem`, never a path."""
+    return f"{file_stem(trial)}{suffix}"
+
+
 def animation_names(robot: RobotDesign, trials: list[int], mp4: bool) -> list[str]:
-    names = []
-    for k in trials:
-        stem = robot.motions[k].trial
-        names += [f"{stem}.gif"] + ([f"{stem}.mp4"] if mp4 else []) + [f"{stem}_stroboscope.png"]
-    return names
+    """The files :func:`write_animations` writes for ``trials`` (indices into the motions)."""
+    suffixes = (".gif",) + ((".mp4",) if mp4 else ()) + ("_stroboscope.png",)
+    return [animation_file(robot.motions[k].trial, suffix) for k in trials for suffix in suffixes]
 
 
 def write_animations(design_path: Path, out: Path | None = None, trials: list[str] | None = None,
@@ -82,23 +86,21 @@ def write_animations(design_path: Path, out: Path | None = None, trials: list[st
     elif mp4 and not animate.ffmpeg_available():
         raise ProblemError("--mp4: ffmpeg is not installed")
     names = animation_names(robot, chosen, mp4)
-    claim_outputs(out, names, force)
-    study = load_measured(robot)
-    by_name = {t.name: t for t in study.trials}
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for k in chosen:
-        m = robot.motions[k]
-        measured = by_name[m.trial].xy - robot.origin
-        markers, joints = robot.marker_positions(m.q), robot.joint_positions(m.q)
-        links = np.concatenate([np.zeros((len(m.q), 1, 2)), joints, markers[:, -1:]], axis=1)
-        title = f"{m.trial}: {robot.n_joints} joints, {'+'.join(robot.joint_names)}"
-        for suffix in (".gif",) + ((".mp4",) if mp4 else ()):
-            written.append(animate.write_comparison(out / f"{m.trial}{suffix}", measured, markers, joints,
-                                                    m.rate_hz, fps=fps, title=title, links=links))
-        written.append(animate.write_stroboscope(out / f"{m.trial}_stroboscope.png", markers, joints, m.rate_hz,
-                                                 measured=measured, title=title, links=links))
-    return written
+    with OutputSet(out, names, force) as outputs:
+        study = load_measured(robot)
+        by_name = {t.name: t for t in study.trials}
+        for k in chosen:
+            m = robot.motions[k]
+            measured = by_name[m.trial].xy - robot.origin
+            markers, joints = robot.marker_positions(m.q), robot.joint_positions(m.q)
+            links = np.concatenate([np.zeros((len(m.q), 1, 2)), joints, markers[:, -1:]], axis=1)
+            title = f"{m.trial}: {robot.n_joints} joints, {'+'.join(robot.joint_names)}"
+            for suffix in (".gif",) + ((".mp4",) if mp4 else ()):
+                animate.write_comparison(outputs.scratch / animation_file(m.trial, suffix), measured, markers,
+                                         joints, m.rate_hz, fps=fps, title=title, links=links)
+            animate.write_stroboscope(outputs.scratch / animation_file(m.trial, "_stroboscope.png"), markers,
+                                      joints, m.rate_hz, measured=measured, title=title, links=links)
+        return outputs.commit()
 
 
 # --------------------------------------------------------------------------- #
@@ -162,6 +164,8 @@ def _stimulus_trials(study: Study, trials: list[str] | None) -> list[str]:
     return list(seen.values())
 
 
+#: The most raters a rating sheet is made for (a block of rows each).
+MAX_RATERS = 1000
 STUDY_FILES = ("stimuli", "rating_sheet.csv", "key.csv", "instructions.txt", "models.csv", "plan.json")
 
 
@@ -172,16 +176,14 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
     instructions, the models shown and the plan (seed, order)."""
     robot = load_design(design_path)
     out = Path(out) if out is not None else Path(design_path).parent / "study"
-    if raters < 1:
-        raise ProblemError(f"--raters {raters}: need at least one rater")
-    claim_outputs(out, list(STUDY_FILES), force)
-    study = load_measured(robot)
-    chosen = _stimulus_trials(study, trials)
-    models = model_motions(robot, study)
-    plan = ratings.stimulus_plan([m.model for m in models], chosen, seed)
-    out.mkdir(parents=True, exist_ok=True)
-    scratch = scratch_folder(out, "study")
-    try:
+    if not 1 <= raters <= MAX_RATERS:
+        raise ProblemError(f"--raters {raters}: expected 1 to {MAX_RATERS} raters")
+    with OutputSet(out, STUDY_FILES, force, replace_set=True) as outputs:
+        study = load_measured(robot)
+        chosen = _stimulus_trials(study, trials)
+        models = model_motions(robot, study)
+        plan = ratings.stimulus_plan([m.model for m in models], chosen, seed)
+        scratch = outputs.scratch
         (scratch / "stimuli").mkdir()
         by_model = {m.model: m for m in models}
         rate = {t.name: float(t.trial.rate_hz) for t in study.trials}
@@ -199,9 +201,7 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
             "seed": seed, "raters": raters, "fps": fps, "trials": chosen, "models": [m.model for m in models],
             "design": str(Path(design_path).resolve()), "n_stimuli": len(plan),
             "note": "key.csv unblinds the stimuli: keep it from the raters"}, indent=2) + "\n")
-        return move_into(scratch, out, list(STUDY_FILES))
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        return outputs.commit()
 
 
 def models_order(key_models: list[str]) -> list[str]:

@@ -72,8 +72,11 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ._atomic import atomic_write_bytes, atomic_write_text, claim_outputs
-from .errors import DataError, OutputError
+from ._atomic import atomic_write_bytes, atomic_write_text
+from .transaction import OutputSet
+from .errors import DataError
+from .io import check_regular_file, excerpt, read_bounded
+from .names import markdown_text
 
 __all__ = [
     "ANALYSIS_FILES",
@@ -148,12 +151,9 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
-def _show(value: str, limit: int = 40) -> str:
-    """A cell value for an error message: quoted, one line, shortened."""
-    text = _one_line(value)
-    if len(text) > limit:
-        text = text[: limit - 3] + "..."
-    return repr(text)
+def _show(value: str) -> str:
+    """A cell value for an error message: one line, then quoted and shortened by :func:`.io.excerpt`."""
+    return excerpt(_one_line(value))
 
 
 def _check_names(names: Sequence[str], what: str) -> list[str]:
@@ -333,13 +333,12 @@ def _cell_text(value: object) -> str:
     return str(value).strip()
 
 
-def _read_csv_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]], str]:
+def _read_csv_rows(path: Path, what: str) -> tuple[list[str], list[tuple[int, list[str]]], str]:
+    data = read_bounded(path, what, MAX_TABLE_BYTES)
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = data.decode("utf-8-sig").replace("\r\n", "\n").replace("\r", "\n")  # as read_text does
     except UnicodeDecodeError:
         raise DataError(f"{path}: not UTF-8 text; save the sheet as CSV (UTF-8)") from None
-    except OSError as exc:
-        raise DataError(_one_line(f"{path}: cannot be read ({exc.strerror or exc})")) from None
     first = text.split("\n", 1)[0]
     delimiter = ","
     if "," not in first:
@@ -386,20 +385,23 @@ def _read_xlsx_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]],
     return records[0][1], records[1:], "row"
 
 
+#: Largest rating sheet or key file read, bytes: a sheet has a line per rater and stimulus.
+MAX_TABLE_BYTES = 64 * 1024 ** 2
+
+
 def _read_table(path: Path, required: Sequence[str], what: str) -> _Table:
     """Read a CSV or .xlsx table, check its header has ``required``; skip blank rows."""
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: {what} not found")
-    if path.is_dir():
-        raise DataError(f"{path}: is a folder, not a {what}")
+    check_regular_file(path, what, MAX_TABLE_BYTES)  # a folder, FIFO or device is refused by name, unopened
     suffix = path.suffix.lower()
     if suffix in (".xlsx", ".xlsm"):
         header, rows, unit = _read_xlsx_rows(path)
     elif suffix in (".xls", ".ods"):
         raise DataError(f"{path}: {suffix} is not supported; save the {what} as .csv or .xlsx")
     else:
-        header, rows, unit = _read_csv_rows(path)
+        header, rows, unit = _read_csv_rows(path, what)
     header = [h.strip().lower() for h in header]
     while header and not header[-1]:
         header.pop()
@@ -411,7 +413,8 @@ def _read_table(path: Path, required: Sequence[str], what: str) -> _Table:
     for name in required:
         if name not in seen:
             shown = ", ".join(h for h in header if h) or "nothing"
-            raise DataError(_one_line(f"{path} {unit} 1: missing column {name} (the header has: {shown})"))
+            raise DataError(_one_line(f"{path} {unit} 1: missing column {name} (the header has: "
+                                      f"{excerpt(shown) if shown != 'nothing' else shown})"))
     kept = []
     width = len(header)
     for number, cells in rows:
@@ -529,7 +532,7 @@ def read_ratings(
                         continue
                     raise DataError(
                         f"{table.where(number, scale)}: blank score (fill in {SCORE_MIN}..{SCORE_MAX}, "
-                        f"or read with allow_missing=True to drop blank cells)")
+                        f"or pass --allow-missing (allow_missing=True) to drop blank cells)")
                 records.append((rater, stim, model, motion, scale, _parse_score(table, number, scale, text)))
         if n_rows == 0:
             raise DataError(f"{table.path}: the sheet has no rating rows")
@@ -865,7 +868,7 @@ def _report(analysis: RatingsAnalysis, ratings: pd.DataFrame) -> str:
     raters = ratings["rater"].astype(str).nunique() if "rater" in ratings else 0
     motions = ratings["motion"].astype(str).nunique() if "motion" in ratings else 0
     data_line = (f"Data: {len(ratings)} scores from {raters} rater(s), {motions} motion(s), "
-                 f"{len(analysis.models)} model(s) ({', '.join(analysis.models)}).")
+                 f"{len(analysis.models)} model(s) ({', '.join(markdown_text(m) for m in analysis.models)}).")
     friedman_method = ("- Friedman test per scale (scipy.stats.friedmanchisquare, tie-corrected); blocks are "
                        "(rater, motion), and blocks lacking a score for any model are dropped. Effect size: "
                        "Kendall's W = chi2 / (n (k - 1)).")
@@ -908,7 +911,8 @@ def _report(analysis: RatingsAnalysis, ratings: pd.DataFrame) -> str:
                   "|---|---|---|---|---|---|---|"]
         for row in sig.itertuples(index=False):
             left, right = _PAIR_OF[row.scale]
-            lines.append(f"| {left} / {right} | {row.model_a} | {row.model_b} | {row.n} | "
+            a, b = markdown_text(row.model_a), markdown_text(row.model_b)  # model names come from key.csv
+            lines.append(f"| {left} / {right} | {a} | {b} | {row.n} | "
                          f"{row.median_diff:+g} | {row.rank_biserial:+.2f} | {row.p_holm:.3g} |")
     small = (f"- Small sample: {raters} rater(s). Each rater contributes one block per motion, so blocks "
              "are not independent and the p-values overstate the evidence; treat them as descriptive "
@@ -937,21 +941,16 @@ def write_analysis(
     ratings: pd.DataFrame,
     force: bool = False,
 ) -> list[Path]:
-    """Write :data:`ANALYSIS_FILES` into ``out_dir`` (created if needed); returns their paths.
+    """Write :data:`ANALYSIS_FILES` into ``out_dir`` (created if needed) as
+    one set (see :mod:`spinedesign.transaction`); returns their paths.
 
     Refuses (:class:`OutputError`) to overwrite any of them unless ``force``.
-    Each file is written atomically (temp file in the folder, then os.replace).
     """
-    out = Path(out_dir)
-    claim_outputs(out, ANALYSIS_FILES, force)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(_one_line(f"{out}: cannot create folder ({exc.strerror or exc})")) from None
-    paths = [out / name for name in ANALYSIS_FILES]
-    atomic_write_text(paths[0], _frame_csv(analysis.summary))
-    atomic_write_text(paths[1], _frame_csv(analysis.friedman))
-    atomic_write_text(paths[2], _frame_csv(analysis.pairwise))
-    plot_boxes(ratings, paths[3], models_order=list(analysis.models), scales=list(analysis.scales))
-    atomic_write_text(paths[4], _report(analysis, ratings))
-    return paths
+    with OutputSet(out_dir, ANALYSIS_FILES, force) as outputs:
+        paths = [outputs.scratch / name for name in ANALYSIS_FILES]
+        paths[0].write_text(_frame_csv(analysis.summary), encoding="utf-8")
+        paths[1].write_text(_frame_csv(analysis.friedman), encoding="utf-8")
+        paths[2].write_text(_frame_csv(analysis.pairwise), encoding="utf-8")
+        plot_boxes(ratings, paths[3], models_order=list(analysis.models), scales=list(analysis.scales))
+        paths[4].write_text(_report(analysis, ratings), encoding="utf-8")
+        return outputs.commit()

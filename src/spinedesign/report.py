@@ -1,9 +1,8 @@
 """Outputs of a run: tables, design.json and the paper's figures.
 
-Units at this edge are mm and degrees, named in every column. Files are made
-in a scratch folder beside the output folder and moved in one by one with
-``os.replace`` (atomic per file), so no file is ever half-written; existing
-outputs are only replaced with ``force``.
+Units at this edge are mm and degrees, named in every column. Files are
+rendered into the scratch folder of the command's output set (see
+:mod:`spinedesign.transaction`), which is swapped in as a whole.
 """
 
 from __future__ import annotations
@@ -11,7 +10,6 @@ from __future__ import annotations
 import functools
 import json
 import platform
-import shutil
 from pathlib import Path
 
 import matplotlib
@@ -23,19 +21,15 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import __version__  # noqa: E402
-from ._atomic import claim_outputs, move_into, scratch_folder  # noqa: E402
+from .transaction import OutputSet  # noqa: E402
 from .chain import Chain, forward, joint_positions  # noqa: E402
 from .design import Design  # noqa: E402
+from .names import plot_text  # noqa: E402
 from .problem import Study  # noqa: E402
 from .design_search import DesignSearchResult  # noqa: E402
 
 
 OUTPUT_FILES = ("structures.csv", "design.json", "error_vs_joints.png", "postures.png")
-
-
-def check_output_dir(out: Path, force: bool) -> None:
-    """Fail before any work if outputs exist and ``force`` is not set."""
-    claim_outputs(out, OUTPUT_FILES, force)
 
 
 def structures_table(result) -> pd.DataFrame:
@@ -310,7 +304,7 @@ def _plot_design_errors(result: DesignSearchResult, path: Path) -> None:
     ks = sorted(result.best)
     ax.plot(ks, [result.best[k].fit.rms_m * 1000 for k in ks], "o-", color="C0", lw=2, label="best", zorder=3)
     c = result.chosen
-    ax.plot([c.n_joints], [c.fit.rms_m * 1000], "*", ms=16, color="C3", label=f"design: {c.label}", zorder=4)
+    ax.plot([c.n_joints], [c.fit.rms_m * 1000], "*", ms=16, color="C3", label=plot_text(f"design: {c.label}"), zorder=4)
     _finish_error_plot(fig, ax, ks, "Design mode: error vs number of joints (cf. paper Fig. 8a)", path)
 
 
@@ -355,10 +349,10 @@ def plot_error_vs_joints(result, path: Path) -> None:
                 pool = [s for s in result.scores if s.n_joints == k and s.feasible]
                 vals.append(np.sqrt(min(s.subject_mse_m2[subj] for s in pool)) * 1000)
             ax.plot(ks, vals, ("s--" if i % 2 == 0 else "^--"), color=f"C{i + 1}", lw=1, ms=5,
-                    label=f"best for subject {subj}", zorder=3)
+                    label=plot_text(f"best for subject {subj}"), zorder=3)
     chosen = result.chosen
-    ax.plot([chosen.n_joints], [chosen.fit.rms_m * 1000], "*", ms=16, color="C3", label=f"design: {chosen.label}",
-            zorder=4)
+    ax.plot([chosen.n_joints], [chosen.fit.rms_m * 1000], "*", ms=16, color="C3",
+            label=plot_text(f"design: {chosen.label}"), zorder=4)
     _finish_error_plot(fig, ax, ks, "Error vs number of joints (cf. paper Fig. 8a)", path)
 
 
@@ -388,32 +382,33 @@ def plot_postures(study: Study, result, path: Path) -> None:
             ax.set_aspect("equal")
             ax.grid(alpha=0.3)
             if r == 0:
-                ax.set_title(f"{k} joint{'s' if k > 1 else ''}\n{result.best[k].label}", fontsize=7)
+                ax.set_title(plot_text(f"{k} joint{'s' if k > 1 else ''}\n{result.best[k].label}"), fontsize=7)
             if c == 0:
-                ax.set_ylabel(f"{data.trial_names[data.trial_of_frame[t]]} frame {t}\ny (mm)", fontsize=7)
+                ax.set_ylabel(plot_text(f"{data.trial_names[data.trial_of_frame[t]]} frame {t}\ny (mm)"), fontsize=7)
             if r == len(frames) - 1:
                 ax.set_xlabel("x forward (mm)", fontsize=7)
             ax.tick_params(labelsize=6)
     axes[0, 0].legend(fontsize=6, loc="lower left")
-    fig.suptitle(f"Measured vs fitted postures, subject {result.groups[group]} (cf. paper Fig. 7)", fontsize=10)
+    fig.suptitle(plot_text(f"Measured vs fitted postures, subject {result.groups[group]} (cf. paper Fig. 7)"),
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
+def render_outputs(folder: Path, study: Study, result, design: Design, record: dict | None = None) -> None:
+    """Render the fit's outputs (:data:`OUTPUT_FILES`) into ``folder``
+    (``record``: the design.json content, if made already)."""
+    structures_table(result).to_csv(folder / "structures.csv", index=False, float_format="%.6g")
+    record = record if record is not None else design_dict(study, result, design)
+    (folder / "design.json").write_text(json.dumps(record, indent=2) + "\n")
+    plot_error_vs_joints(result, folder / "error_vs_joints.png")
+    plot_postures(study, result, folder / "postures.png")
+
+
 def write_outputs(out: Path, study: Study, result, design: Design, force: bool,
                   record: dict | None = None) -> list[Path]:
-    """Write the fit's outputs into ``out`` (``record``: the design.json
-    content, if made already); returns the paths written."""
-    check_output_dir(out, force)
-    out.mkdir(parents=True, exist_ok=True)
-    scratch = scratch_folder(out, "fit")
-    try:
-        structures_table(result).to_csv(scratch / "structures.csv", index=False, float_format="%.6g")
-        record = record if record is not None else design_dict(study, result, design)
-        (scratch / "design.json").write_text(json.dumps(record, indent=2) + "\n")
-        plot_error_vs_joints(result, scratch / "error_vs_joints.png")
-        plot_postures(study, result, scratch / "postures.png")
-        return move_into(scratch, out, OUTPUT_FILES)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    """Write the fit's outputs into ``out`` as one set; returns the paths written."""
+    with OutputSet(out, OUTPUT_FILES, force) as outputs:
+        render_outputs(outputs.scratch, study, result, design, record)
+        return outputs.commit()

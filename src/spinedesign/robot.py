@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
-from scipy.signal import butter, sosfiltfilt
 
 from .chain import Chain, Structure, forward, joint_positions
 from .errors import DataError
+from .io import read_bounded
+from .names import check_file_names, check_model_names
 from .problem import HardwareSpec
 
 #: The design.json layout these readers understand (see report.DESIGN_FORMAT_VERSION).
@@ -94,6 +95,8 @@ def joint_speed(q: np.ndarray, rate_hz: float, cutoff_hz: float) -> np.ndarray:
         return np.zeros_like(q)
     if cutoff_hz >= rate_hz / 2:
         return np.gradient(q, 1.0 / rate_hz, axis=0)
+    from scipy.signal import butter, sosfiltfilt  # here: importing scipy.signal costs every command 0.5 s
+
     sos = butter(SPEED_FILTER_ORDER, cutoff_hz, fs=rate_hz, output="sos")
     pad = int(np.ceil(3 * rate_hz / cutoff_hz))
     w = min(n, int(np.ceil(rate_hz / cutoff_hz)))
@@ -245,15 +248,19 @@ class RobotDesign:
         return joint_positions(self.chain, q)
 
 
+#: Largest design.json read, bytes (256 MiB): its angles take about 22 bytes
+#: per joint and frame, so this holds some two million frames of a six-joint spine.
+MAX_DESIGN_BYTES = 256 * 1024 ** 2
+
+
 def load_design(path: str | Path) -> RobotDesign:
     """Read and check a design.json. Raises DataError with one line naming
     the file and what is wrong (an older layout, a hand edit that broke it)."""
     p = Path(path)
-    if not p.is_file():
-        raise DataError(f"{p}: no such design file")
+    data = read_bounded(p, "design file", MAX_DESIGN_BYTES)  # a regular file, never a FIFO
     try:
-        raw = json.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raw = json.loads(data.decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise DataError(f"{p}: not valid JSON ({exc})") from None
     return design_from_dict(raw, where=str(p))
 
@@ -275,6 +282,9 @@ def design_from_dict(raw: dict, where: str = "design") -> RobotDesign:
         raise DataError(f"{where}: {key}: {err['msg']}") from None
     robot = _build(d, raw, where)
     _check(robot, d, where)
+    # a hand edit may bring back names the study would have refused
+    check_file_names([m.trial for m in robot.motions], "trials", DataError, where)
+    check_model_names(robot.marker_names, "markers", DataError, where)
     return robot
 
 

@@ -9,7 +9,6 @@ gives the same bytes.
 from __future__ import annotations
 
 import base64
-import html
 import io
 import re
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from markdown_it import MarkdownIt  # noqa: E402
 
 from . import __version__  # noqa: E402
 from .hardware import Sizing, bom_lines, bom_summary, joint_table, cut_lengths_m  # noqa: E402
+from .names import markdown_code, markdown_text  # noqa: E402
 from .plane import axis_name  # noqa: E402
 from .robot import MIN_SPEED_FRAMES, RobotDesign, speed_method  # noqa: E402
 
@@ -44,7 +44,8 @@ class SpecSheet:
         for name, png in self.plots.items():
             uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
             body = body.replace(f'src="{name}"', f'src="{uri}"')
-        title = html.escape(self.markdown.splitlines()[0].lstrip("# ").strip())
+        heading = self.markdown.splitlines()[0].lstrip("# ").strip()
+        title = MarkdownIt("commonmark", {"html": False}).renderInline(heading)  # its names are escaped Markdown
         return (f"<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>{title}</title>\n"
                 f"<style>{_CSS}</style>\n</head>\n<body>\n<main>\n{body}</main>\n</body>\n</html>\n")
 
@@ -61,6 +62,21 @@ _CSS = ("body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;color:#1
 
 def _table(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, floatfmt="g", missingval="")
+
+
+def _text_table(df: pd.DataFrame) -> str:
+    """A table whose text cells hold names (trials, markers, catalogue parts):
+    each one escaped, so that none can add Markdown or HTML."""
+    out = df.copy()
+    for col in out.columns:
+        if not pd.api.types.is_numeric_dtype(out[col]):  # object or string dtype (pandas 3)
+            out[col] = out[col].map(lambda v: markdown_text(v) if isinstance(v, str) else v)
+    return _table(out)
+
+
+def _names(names) -> str:
+    """Names joined with commas, each escaped for Markdown."""
+    return ", ".join(markdown_text(n) for n in names)
 
 
 def _png(fig) -> bytes:
@@ -82,8 +98,8 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
     payload_kg = hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum())
     cost = float(lines["total_cost_eur"].sum())
     n = robot.n_joints
-    md = [f"# Robotic spine spec sheet: {robot.study}", ""]
-    md += [f"{n} movable joint{'s' if n > 1 else ''} above {', '.join(robot.joint_names)}; "
+    md = [f"# Robotic spine spec sheet: {markdown_text(robot.study)}", ""]
+    md += [f"{n} movable joint{'s' if n > 1 else ''} above {_names(robot.joint_names)}; "
            f"RMS marker error {robot.rms_m * 1000:.2f} mm; structure {structure_kg:.3f} kg "
            f"(+ {payload_kg:.3f} kg payload); parts {cost:.2f} EUR. "
            f"Made by spinedesign {__version__} ({robot.mode} mode).", ""]
@@ -91,9 +107,10 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
         md += ["Paper mode: each subject was fitted with links copied from its own posture, and the error above "
                "is that fit's; the robot's links copy the subjects' mean posture and replay their angles.", ""]
     if not sizing.ok:
-        md += ["> **NOT BUILDABLE WITH THIS CATALOGUE.** " + " ".join(f"{s}." for s in sizing.shortfalls), ""]
+        md += ["> **NOT BUILDABLE WITH THIS CATALOGUE.** "
+               + " ".join(f"{markdown_text(s)}." for s in sizing.shortfalls), ""]
     md += _study_section(robot) + _constraints_section(robot, sizing)
-    md += ["## Why this joint count", "", _choice_text(rec), "", _table(_best_table(rec)), "",
+    md += ["## Why this joint count", "", _choice_text(rec), "", _text_table(_best_table(rec)), "",
            "![Error against the number of joints](spec_error_curve.png)", ""]
     md += ["## Joints", "",
            "Centres are in the rest posture, relative to the base marker (x forward, y up). Angles are relative "
@@ -102,10 +119,10 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
            f"{hw.safety_factor:g}. Each cylinder drives a lever of arm r on the upper link through a slider, "
            "so the rod moves r tan(q): stroke needed = r (tan q_max - tan q_min), the fitted range centred in "
            "the stroke; the full-bore side drives the direction that needs more force.", "",
-           _speed_text(robot, sizing), "", _table(_by_joint(joints)), ""]
+           _speed_text(robot, sizing), "", _text_table(_by_joint(joints)), ""]
     md += ["## Links", "", "Cut length = link length minus the joint modules' allowance "
-           f"({hw.module_allowance_mm:g} mm per joint end).", "", _table(links), ""]
-    md += ["## Bill of materials (summary)", "", _table(summary.round(4)), "",
+           f"({hw.module_allowance_mm:g} mm per joint end).", "", _text_table(links), ""]
+    md += ["## Bill of materials (summary)", "", _text_table(summary.round(4)), "",
            f"Total: {structure_kg:.3f} kg, {cost:.2f} EUR. Payload in the mass model: head {hw.head_kg:g} kg, "
            f"arms {hw.arms_kg:g} kg, skin {hw.skin_kg_per_m:g} kg/m. Full lines in `bom.csv` / `bom.xlsx`.", ""]
     md += ["## Plots", "", "![The robot in its rest and extreme postures](spec_robot.png)", "",
@@ -146,11 +163,11 @@ def _study_section(robot: RobotDesign) -> list[str]:
              "file": re.sub(r".*/", "", d["file"]), "sha256": (d.get("sha256") or "")[:12]}
             for d in rec.get("data", [])]
     out = ["## Study and data", "",
-           f"Study `{robot.study}`: {len(rows)} trial(s), {sum(r['frames'] for r in rows)} frames; spine markers "
-           f"{', '.join(robot.marker_names)} (bottom to top), projected to the sagittal plane "
+           f"Study {markdown_code(robot.study)}: {len(rows)} trial(s), {sum(r['frames'] for r in rows)} frames; "
+           f"spine markers {_names(robot.marker_names)} (bottom to top), projected to the sagittal plane "
            f"(per {rec.get('plane', {}).get('per', '?')}).", ""]
     if rows:
-        out += [_table(pd.DataFrame(rows)), ""]
+        out += [_text_table(pd.DataFrame(rows)), ""]
     return out + _orientation_section(rec.get("plane", {}))
 
 
@@ -172,7 +189,7 @@ def _orientation_section(plane: dict) -> list[str]:
         text.append(f"Base: {base.get('kind')} ({base.get('source')}); the bottom marker travels "
                     f"{base.get('bottom_travel_mm')} mm from its rest position (it follows above "
                     f"{base.get('threshold_mm'):g} mm).")
-    return text + ["", _table(pd.DataFrame(rows)), ""]
+    return text + ["", _text_table(pd.DataFrame(rows)), ""]
 
 
 def _axis_text(v: list[float]) -> str:
@@ -186,7 +203,7 @@ def _constraints_section(robot: RobotDesign, sizing: Sizing) -> list[str]:
             ("joint_range_deg", c.get("joint_range_deg")), ("max_depth_mm", c.get("max_depth_mm")),
             ("max_speed_deg_s", c.get("max_speed_deg_s")), ("pressure_mpa", hw.pressure_mpa),
             ("safety_factor", hw.safety_factor), ("speed_cutoff_hz", hw.speed_cutoff_hz),
-            ("catalogue", sizing.catalog.path.name)]
+            ("catalogue", markdown_text(sizing.catalog.path.name))]
     df = pd.DataFrame([{"constraint": k, "value": str(v)} for k, v in rows])
     return ["## Constraints", "", _table(df), ""]
 
@@ -195,8 +212,8 @@ def _speed_text(robot: RobotDesign, sizing: Sizing) -> str:
     """How the peak speeds (and the piston speeds and damper torques sized
     from them) were estimated, with the trials the rule treats otherwise."""
     cutoff = sizing.hardware.speed_cutoff_hz
-    short = [m.trial for m in robot.motions if len(m.q) < MIN_SPEED_FRAMES]
-    raw = [f"{m.trial} ({m.rate_hz:g} Hz)" for m in robot.motions
+    short = [markdown_text(m.trial) for m in robot.motions if len(m.q) < MIN_SPEED_FRAMES]
+    raw = [f"{markdown_text(m.trial)} ({m.rate_hz:g} Hz)" for m in robot.motions
            if len(m.q) >= MIN_SPEED_FRAMES and cutoff >= m.rate_hz / 2]
     out = speed_method(cutoff) + " Piston speeds and damper torques are sized from these speeds."
     if raw:
@@ -218,7 +235,7 @@ def _best_table(rec: dict) -> pd.DataFrame:
 def _choice_text(rec: dict) -> str:
     ch = rec.get("choice", {})
     return (f"Rule: {ch.get('rule', 'n/a')} (tolerance {ch.get('tolerance_pct', 'n/a')} %). "
-            f"Chosen: {rec.get('n_joints')} joint(s), {'+'.join(rec.get('joints', []))}.")
+            f"Chosen: {rec.get('n_joints')} joint(s), {'+'.join(markdown_text(j) for j in rec.get('joints', []))}.")
 
 
 def _error_plot(rec: dict) -> bytes:

@@ -29,9 +29,11 @@ import copy
 import hashlib
 import json
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import product
@@ -41,10 +43,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from . import __version__
-from ._atomic import atomic_write_text, claim_outputs
+from . import __version__, interrupt
+from ._atomic import atomic_write_text
 from .errors import InfeasibleError, ProblemError, SolverError, SpineDesignError
 from .problem import ProblemSpec, problem_from_dict
+from .transaction import OutputSet
 
 #: Settings applied after the fit, so cases that differ only in them share a search.
 _POST_FIT = ("constraints.max_joints", "search.tolerance_pct")
@@ -56,34 +59,59 @@ _POST_FIT_PAPER = _POST_FIT + ("constraints.min_link_mm",)
 # --------------------------------------------------------------------------- #
 @dataclass(frozen=True)
 class Axis:
-    """One swept setting: a dotted problem key (or ``subject``) and its values."""
+    """One swept setting: a dotted problem key (or ``subject``) and its values;
+    ``option`` is where they were given (``--min-link``, ``<file>: sweep.<key>``), for messages."""
 
     key: str
     values: tuple
+    option: str = field(default="", compare=False)
 
     @property
     def column(self) -> str:
         return self.key.rsplit(".", 1)[-1]
 
 
+#: Most values one axis may have, and most cases a sweep may plan. Counted
+#: before anything is expanded; a sweep of 10,000 cases already takes hours.
+MAX_AXIS_VALUES = 1000
+MAX_CASES = 10_000
+
+
+def _too_many(option: str, text: str, count: float) -> ProblemError:
+    shown = f"{count:.3g}" if count >= 1e6 else f"{int(count)}"
+    return ProblemError(f"{option} {text!r}: {shown} values; an axis takes at most {MAX_AXIS_VALUES}")
+
+
 def parse_values(text: str, option: str, integer: bool = False) -> tuple:
     """``A..B`` (integers A to B), ``A:B:STEP`` (inclusive), ``x,y,z`` or one
-    value, as numbers."""
+    value, as numbers: finite, and at most :data:`MAX_AXIS_VALUES` of them
+    (counted before they are made)."""
     text = str(text).strip()
     try:
         if ".." in text and integer:
             a, b = (int(v) for v in text.split(".."))
+            if b - a + 1 > MAX_AXIS_VALUES:
+                raise _too_many(option, text, b - a + 1)
             values = tuple(range(a, b + 1))
         elif ":" in text:
             a, b, step = (float(v) for v in text.split(":"))
+            if not all(np.isfinite((a, b, step))):
+                raise ProblemError(f"{option} {text!r}: A, B and STEP must be finite numbers")
             if step <= 0 or b < a:
                 raise ValueError
-            n = int(np.floor((b - a) / step + 1e-9)) + 1
-            values = tuple(float(round(a + k * step, 9)) for k in range(n))
+            count = np.floor((b - a) / step + 1e-9) + 1
+            if not count <= MAX_AXIS_VALUES:  # also catches a count that overflowed to inf
+                raise _too_many(option, text, count)
+            values = tuple(float(round(a + k * step, 9)) for k in range(int(count)))
         else:
-            values = tuple(float(v) for v in text.split(","))
+            parts = text.split(",")
+            if len(parts) > MAX_AXIS_VALUES:
+                raise _too_many(option, text, len(parts))
+            values = tuple(float(v) for v in parts)
     except ValueError:
         raise ProblemError(f"{option} {text!r}: expected A..B, A:B:STEP (inclusive) or a list x,y,z") from None
+    if not all(np.isfinite(values)):
+        raise ProblemError(f"{option} {text!r}: every value must be a finite number")
     if integer:
         if any(v != int(v) for v in values):
             raise ProblemError(f"{option} {text!r}: expected whole numbers")
@@ -94,13 +122,18 @@ def parse_values(text: str, option: str, integer: bool = False) -> tuple:
 
 
 def parse_ranges(text: str, option: str = "--joint-range") -> tuple:
-    """``LO,HI;LO,HI;...`` in degrees."""
+    """``LO,HI;LO,HI;...`` in degrees: finite, at most :data:`MAX_AXIS_VALUES` ranges."""
+    parts = str(text).split(";")
+    if len(parts) > MAX_AXIS_VALUES:
+        raise _too_many(option, text, len(parts))
     out = []
-    for part in str(text).split(";"):
+    for part in parts:
         try:
             lo, hi = (float(v) for v in part.split(","))
         except ValueError:
             raise ProblemError(f"{option} {text!r}: expected LO,HI;LO,HI;... in degrees") from None
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise ProblemError(f"{option} {text!r}: every range must be finite numbers of degrees")
         out.append([lo, hi])
     return tuple(out)
 
@@ -115,8 +148,8 @@ def parse_axis(key: str, text: str, option: str) -> Axis:
     """An axis written as text: joint ranges ``LO,HI;...``, joint counts as
     whole numbers, anything else as numbers (see :func:`parse_values`)."""
     if key == "constraints.joint_range_deg":
-        return Axis(key, parse_ranges(text, option))
-    return Axis(key, parse_values(text, option, integer=key == "constraints.max_joints"))
+        return Axis(key, parse_ranges(text, option), option)
+    return Axis(key, parse_values(text, option, integer=key == "constraints.max_joints"), option)
 
 
 def axes_from_table(table: dict[str, Any], where: str) -> list[Axis]:
@@ -127,7 +160,9 @@ def axes_from_table(table: dict[str, Any], where: str) -> list[Axis]:
         if isinstance(value, str):
             axes.append(parse_axis(key, value, option))
         elif isinstance(value, list) and value:
-            axes.append(Axis(key, tuple(value)))
+            if len(value) > MAX_AXIS_VALUES:
+                raise ProblemError(f"{option}: {len(value)} values; an axis takes at most {MAX_AXIS_VALUES}")
+            axes.append(Axis(key, tuple(value), option))
         else:
             raise ProblemError(f"{option}: expected a list of values or a range string")
     return axes
@@ -173,7 +208,12 @@ def _canonical(raw: dict) -> str:
 
 def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
     """Every combination of the axes' values, in order, each a validated
-    problem (a bad value ends with one line naming the key)."""
+    problem (a bad value ends with one line naming the option or key). At
+    most :data:`MAX_CASES` combinations, counted before they are made."""
+    n_cases = math.prod(len(a.values) for a in axes)
+    if n_cases > MAX_CASES:
+        sizes = " x ".join(f"{len(a.values)} ({a.option or a.key})" for a in axes)
+        raise ProblemError(f"sweep: {sizes} = {n_cases:,} cases; a sweep plans at most {MAX_CASES:,}")
     base_raw = base.model_dump(mode="json")
     base_raw["sweep"] = {}
     subjects = list(dict.fromkeys(t.subject for t in base.trials))
@@ -191,7 +231,8 @@ def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
             else:
                 _set(raw, axis.key, value)
         shown = ", ".join(f"{k}={v}" for k, v in params.items())
-        spec = problem_from_dict(raw, where=f"sweep case ({shown})")
+        flags = {a.key: f"{a.option} {_typed(v)}" for a, v in zip(axes, combo) if a.option}
+        spec = problem_from_dict(raw, where=f"sweep case ({shown})", flags=flags)
         raw = spec.model_dump(mode="json")
         case_id = hashlib.sha256(_canonical(raw).encode()).hexdigest()[:16]
         if case_id in seen:
@@ -199,6 +240,13 @@ def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
         seen.add(case_id)
         cases.append(Case(len(cases), case_id, params, raw))
     return cases
+
+
+def _typed(value: Any) -> str:
+    """One swept value as a message shows it: 120, 1e+09, -3,17."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(_typed(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def plan_units(cases: list[Case], share: bool = True) -> list[Unit]:
@@ -262,13 +310,13 @@ def run_unit(payload: dict) -> list[dict]:
     back as a record (ok, infeasible or failed, with the reason, and the
     warnings raised on the way)."""
     root = logging.getLogger("spinedesign")
-    handler, propagate = _Collect(), root.propagate
-    root.addHandler(handler)
+    handler, propagate, saved = _Collect(), root.propagate, root.handlers[:]
+    root.handlers[:] = [handler]  # run in the sweep's own process too, nothing is printed twice
     root.propagate = False
     try:
         records = _run_unit(payload)
     finally:
-        root.removeHandler(handler)
+        root.handlers[:] = saved
         root.propagate = propagate
     warnings = list(dict.fromkeys(handler.messages))
     for r in records:
@@ -392,28 +440,85 @@ def _payload(unit: Unit, todo: list[Case]) -> dict:
             "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
 
 
-def _worker_init(threads: int) -> None:
+def _worker_init(threads: int, parent: int | None = None) -> None:
     """Share the cores among the workers: each search's compiled kernels run
     on ``threads`` threads (the per-frame solves are independent, so the
     results do not depend on it)."""
+    import signal
+
     import numba
 
+    # Ctrl-C reaches the whole process group; the parent stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent if parent is not None else os.getppid())
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this worker when the sweep that started it is killed (kill -9
+    leaves it no chance to stop its workers): PR_SET_PDEATHSIG on Linux, and
+    a watch on the parent's id everywhere."""
+    import ctypes
+    import signal
+    import threading
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True, name="spinedesign-parent-watch").start()
+
+
+@contextmanager
+def _ctrl_c_ignored() -> Iterator[None]:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
+    workers = min(workers, len(payloads))
+    if workers == 1:  # no pool to start: the units run here, one after another
+        for p in payloads:
+            yield run_unit(p)
+        return
     # spawn: numba's and CasADi's threads do not survive a fork safely
     ctx = multiprocessing.get_context("spawn")
-    workers = min(workers, len(payloads))
     threads = max(1, (os.cpu_count() or 1) // workers)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                             initargs=(threads,)) as pool:
-        futures = [pool.submit(run_unit, p) for p in payloads]
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(threads, os.getpid()))
+    try:
+        # The workers start while Ctrl-C is ignored, and so inherit that:
+        # a Ctrl-C during their imports must not print their tracebacks.
+        with _ctrl_c_ignored():
+            futures = [pool.submit(run_unit, p) for p in payloads]
         for f in as_completed(futures):
             yield f.result()
+    except BaseException:  # an interrupt: stop the workers now, not after their searches
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
 
 def _dask(payloads: list[dict], workers: int, address: str | None) -> Iterator[list[dict]]:
@@ -469,6 +574,8 @@ class SweepOutcome:
 
 
 def _load_record(path: Path, case_id: str) -> dict | None:
+    if not path.is_file():  # missing, or not a regular file (a FIFO would block): computed again
+        return None
     try:
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -482,44 +589,64 @@ def run_sweep(cases: list[Case], out: Path, options: SweepOptions = SweepOptions
     t0 = time.perf_counter()
     out = Path(out)
     store = out / "cases"
-    claim_outputs(out, (), force)
-    store.mkdir(parents=True, exist_ok=True)
-    for stale in store.glob(".*.tmp-*"):  # left by a sweep killed while writing
-        stale.unlink()
-    if force:
-        for old in store.glob("*.json"):
-            old.unlink()
-    records = {c.id: r for c in cases if (r := _load_record(store / f"{c.id}.json", c.id)) is not None}
-    reused = len(records)
-    units = plan_units(cases, options.share)
+    # The sweep's own files are replaced on every run (it resumes); a user's
+    # file of their name is not. Opened first: an unwritable folder is
+    # answered before any case runs.
+    with OutputSet(out, SWEEP_FILES, force=True) as outputs:
+        store.mkdir(parents=True, exist_ok=True)
+        for stale in store.glob(".*.tmp-*"):  # left by a sweep killed while writing
+            stale.unlink()
+        if force:
+            for old in store.glob("*.json"):
+                old.unlink()
+        records = {c.id: r for c in cases if (r := _load_record(store / f"{c.id}.json", c.id)) is not None}
+        reused = len(records)
+        units = plan_units(cases, options.share)
+        try:
+            _run_cases(cases, units, records, store, options, progress)
+        except interrupt.Interrupted as exc:
+            exc.outcome = f"{len(records)} of {len(cases)} cases kept in {store}/; run again to resume"
+            raise
+        table = sweep_table(cases, records)
+        render_sweep_outputs(outputs.scratch, cases, table, units, reused, time.perf_counter() - t0)
+        written = outputs.commit()
+    failed = int((table["status"] != "ok").sum())
+    warnings = tuple(dict.fromkeys(w for c in cases for w in records[c.id].get("warnings", [])))
+    return SweepOutcome(table, tuple(cases), len(units), reused, len(cases) - reused, failed,
+                        time.perf_counter() - t0, tuple(written), warnings)
+
+
+def _run_cases(cases: list[Case], units: list[Unit], records: dict[str, dict], store: Path,
+               options: SweepOptions, progress: Callable[[int, int], None] | None) -> None:
+    """Run the cases not in ``records``; each finished case is stored at once
+    (one atomic file), so an interrupted sweep keeps it."""
     payloads = []
     for unit in units:
         todo = [c for c in unit.cases if c.id not in records]
         if todo:
             payloads.append(_payload(unit, todo))
-    done = reused
+    done = len(records)
     if progress:
         progress(done, len(cases))
-    if payloads:
-        if options.executor == "dask" or options.scheduler:
-            stream = _dask(payloads, options.workers, options.scheduler)
-        elif options.executor == "local":
-            stream = _local(payloads, max(1, options.workers))
-        else:
-            raise ProblemError(f"--executor {options.executor!r}: expected local or dask")
+    if not payloads:
+        return
+    if options.executor == "dask" or options.scheduler:
+        stream = _dask(payloads, options.workers, options.scheduler)
+    elif options.executor == "local":
+        stream = _local(payloads, max(1, options.workers))
+    else:
+        raise ProblemError(f"--executor {options.executor!r}: expected local or dask")
+    try:
         for batch in stream:
-            for record in batch:
-                atomic_write_text(store / f"{record['id']}.json", json.dumps(record, indent=1) + "\n")
-                records[record["id"]] = record
-                done += 1
+            with interrupt.deferred():  # a case record is stored whole, with its count
+                for record in batch:
+                    atomic_write_text(store / f"{record['id']}.json", json.dumps(record, indent=1) + "\n")
+                    records[record["id"]] = record
+                    done += 1
             if progress:
                 progress(done, len(cases))
-    table = sweep_table(cases, records)
-    written = write_sweep_outputs(out, cases, table, units, reused, time.perf_counter() - t0)
-    failed = int((table["status"] != "ok").sum())
-    warnings = tuple(dict.fromkeys(w for c in cases for w in records[c.id].get("warnings", [])))
-    return SweepOutcome(table, tuple(cases), len(units), reused, len(cases) - reused, failed,
-                        time.perf_counter() - t0, tuple(written), warnings)
+    finally:
+        stream.close()
 
 
 def _param_columns(cases: list[Case]) -> dict[str, str]:
@@ -557,26 +684,28 @@ def sweep_table(cases: list[Case], records: dict[str, dict]) -> pd.DataFrame:
     return table[ordered + at]
 
 
-def write_sweep_outputs(out: Path, cases: list[Case], table: pd.DataFrame, units: list[Unit], reused: int,
-                        elapsed_s: float) -> list[Path]:
-    """sweep.csv (and sweep.parquet with pyarrow), sweep.json and the plots."""
+#: The sweep's files beside its cases/ folder.
+SWEEP_FILES = ("sweep.csv", "sweep.parquet", "sweep.json", "error_vs_joints.png", "pareto.png", "heatmap.png")
+
+
+def render_sweep_outputs(folder: Path, cases: list[Case], table: pd.DataFrame, units: list[Unit], reused: int,
+                         elapsed_s: float) -> None:
+    """sweep.csv (and sweep.parquet with pyarrow), sweep.json and the plots, into ``folder``."""
     from . import sweep_plots
 
-    written = [atomic_write_text(out / "sweep.csv", table.to_csv(index=False))]
+    (folder / "sweep.csv").write_text(table.to_csv(index=False), encoding="utf-8")
     try:
         import pyarrow  # noqa: F401
     except ImportError:
         pass
     else:
-        from ._atomic import atomic_write
-        written.append(atomic_write(out / "sweep.parquet", lambda tmp: table.to_parquet(tmp, index=False)))
+        table.to_parquet(folder / "sweep.parquet", index=False)
     axes = list(dict.fromkeys(k for c in cases for k in c.params))
-    written += sweep_plots.write_plots(out, table, axes)
+    sweep_plots.write_plots(folder, table, axes)
     summary = {"spinedesign": __version__, "cases": len(cases), "units": len(units),
                "reused": reused, "computed": len(cases) - reused,
                "status": {k: int(v) for k, v in table["status"].value_counts().items()},
                "axes": axes, "case_ids": [c.id for c in cases], "elapsed_s": round(elapsed_s, 3),
                "shared_work": "cases differing only in max_joints, tolerance, hardware (and, in paper mode, "
                               "min_link) share one search"}
-    written.append(atomic_write_text(out / "sweep.json", json.dumps(summary, indent=2) + "\n"))
-    return written
+    (folder / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
