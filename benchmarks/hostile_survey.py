@@ -15,7 +15,7 @@ The signal and crash faults (kill -9, SIGTERM, Ctrl-C, full disks) are
 tried by tests/test_faults.py and tests/test_transaction.py; their counts
 are printed at the end from those files.
 
-    python benchmarks/hostile_survey.py          # about a minute
+    python benchmarks/hostile_survey.py          # about 30 s
 """
 
 from __future__ import annotations
@@ -190,6 +190,17 @@ def cases(tmp: Path) -> list[tuple[str, str, list]]:
         ("export of a missing design.json", "refused", ["export", "all", tmp / "nope.json"]),
         ("export kind foo", "refused", ["export", "foo", tmp / "nope.json"]),
         ("export of a corrupt design.json", "refused", ["export", "all", tmp / "bad.json"]),
+        # the impression study, from a design written above
+        ("study --raters 100000000", "refused", ["study", tmp / "out" / "n5" / "design.json", "--raters",
+                                                 "100000000", "--out", tmp / "st1"]),
+        ("study --raters 0", "refused", ["study", tmp / "out" / "n5" / "design.json", "--raters", "0", "--out",
+                                         tmp / "st2"]),
+        ("animate --trial that does not exist", "refused", ["animate", tmp / "out" / "n5" / "design.json",
+                                                            "--trial", "nope", "--out", tmp / "an1"]),
+        ("animate --fps 0", "refused", ["animate", tmp / "out" / "n5" / "design.json", "--fps", "0"]),
+        ("ratings with FIFOs as sheet and key", "refused", ["ratings", fifo, "--key", fifo, "--out", tmp / "ra1"]),
+        ("ratings without a key", "refused", ["ratings", tmp / "a_file", "--key", tmp / "nokey.csv", "--out",
+                                              tmp / "ra2"]),
     ]
 
 
