@@ -148,6 +148,8 @@ def cases(tmp: Path) -> list[tuple[str, str, list]]:
          + out("n4")),
         ("300-character trial name", "accepted", ["optimize", p(trials=[("t" * 300, str(DATA / "S1_bow.trc"))])]
          + out("n5")),
+        ("trial name with outer spaces", "accepted", ["optimize", p(trials=[(" bow ", str(DATA / "S1_bow.trc"))])]
+         + out("n10")),
         ("markers T 10 and T_10", "refused",
          files + ["--markers", 'SACR,"T 10",T_10,C7', rec("sp.trc", ["SACR", "L4", "L2", "T12", "T 10", "T_10",
                                                                       "T6", "T3", "C7"])] + out("n6")),
@@ -195,6 +197,8 @@ def cases(tmp: Path) -> list[tuple[str, str, list]]:
                                                  "100000000", "--out", tmp / "st1"]),
         ("study --raters 0", "refused", ["study", tmp / "out" / "n5" / "design.json", "--raters", "0", "--out",
                                          tmp / "st2"]),
+        ("study of a trial whose name has outer spaces", "refused",
+         ["study", tmp / "out" / "n10" / "design.json", "--out", tmp / "st3"]),
         ("animate --trial that does not exist", "refused", ["animate", tmp / "out" / "n5" / "design.json",
                                                             "--trial", "nope", "--out", tmp / "an1"]),
         ("animate --fps 0", "refused", ["animate", tmp / "out" / "n5" / "design.json", "--fps", "0"]),

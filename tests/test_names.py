@@ -345,3 +345,14 @@ def test_hand_edited_design_names_are_refused(tmp_path, capsys):
     (tmp_path / "markers.json").write_text(json.dumps(design))
     line = one_line_error(*run(["export", "urdf", tmp_path / "markers.json", "--out", tmp_path / "e"], capsys)[::2])
     assert "markers.json" in line and "'T 10' and 'T_10'" in line
+
+
+def test_a_stimulus_trial_with_outer_spaces_is_refused_by_study_in_one_line(tmp_path, capsys):
+    # a rating sheet is CSV: such a name would not survive being read back
+    markers = [f"M{k}" for k in range(N_MARKERS)]
+    problem = _write_study(tmp_path / "in", "s", [" bow ", "b", "c", "d"], markers)
+    out = tmp_path / "out"
+    code, _, err = run(["optimize", "--mode", "paper", "--max-joints", "1", problem, "--out", out], capsys)
+    assert code == 0, err
+    code, _, err = run(["study", out / "design.json", "--out", tmp_path / "study"], capsys)
+    assert "' bow '" in one_line_error(code, err) and not (tmp_path / "study").exists()

@@ -181,6 +181,10 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
     with OutputSet(out, STUDY_FILES, force, replace_set=True) as outputs:
         study = load_measured(robot)
         chosen = _stimulus_trials(study, trials)
+        for name in chosen:  # a rating sheet's cells are read back stripped
+            if name != name.strip() or not name.isprintable():
+                raise ProblemError(f"trial {name!r}: a stimulus trial's name cannot have leading or trailing "
+                                   "spaces or control characters (the rating sheets are CSV); rename the trial")
         models = model_motions(robot, study)
         plan = ratings.stimulus_plan([m.model for m in models], chosen, seed)
         scratch = outputs.scratch

@@ -42,7 +42,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
-import fcntl
 import json
 import logging
 import os
@@ -114,6 +113,11 @@ def _folder_lock(folder: Path) -> Iterator[None]:
     """An exclusive lock on ``folder`` (flock on the folder itself, so no lock
     file is left behind): runs writing beside each other take turns at
     cleaning up and committing."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: runs are not serialised
+        yield
+        return
     fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
