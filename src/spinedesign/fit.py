@@ -200,8 +200,8 @@ def _pair_table(n: int) -> np.ndarray:
     return np.ascontiguousarray(np.stack([b0, b1], axis=1).astype(np.int64))
 
 
-#: Compiled chunks per kernel call: about 0.1 s of work on a large batch, so
-#: Ctrl-C is answered quickly, and few enough calls that dispatch is negligible.
+#: Compiled chunks per kernel call (of at most 256 per batch): a signal waits
+#: for at most an eighth of a batch's solve, and eight dispatches cost nothing.
 _CHUNKS_PER_CALL = 32
 
 
