@@ -18,7 +18,7 @@ from .errors import DataError, ProblemError, SizingError
 from .export import EXPORT_KINDS, export_names, render_exports
 from .hardware import Catalog, Sizing, load_catalog, size_robot
 from .fit import SolverOptions
-from .io import read_trial, summarize
+from .io import check_units, read_trial, summarize
 from .markers import parse_markers, spine_length, spine_positions
 from .names import file_stem
 from .plane import PlaneOptions, Recording, axis_label, planarity
@@ -391,6 +391,11 @@ def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", for
     """Describe recordings: markers, rate, frames, units, gaps; with
     ``markers``, also the sagittal plane, how it was oriented and each
     marker's planarity. The files are one person, as in ``optimize``."""
+    if units is not None:
+        try:
+            check_units(units)
+        except ValueError as exc:
+            raise ProblemError(f"--units {units!r}: {exc}") from None
     trials = [read_trial(p, fmt=fmt, units=units) for p in paths]
     out = [summarize(t) for t in trials]
     if markers is None:

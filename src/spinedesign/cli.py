@@ -225,13 +225,6 @@ def inspect(
 ) -> None:
     """List markers, rate, frames, units, gaps and planarity of recordings."""
     _setup_logging(False)
-    if units is not None:
-        from .io import check_units
-
-        try:
-            check_units(units)
-        except ValueError as exc:
-            raise SpineDesignError(f"--units {units!r}: {exc}") from None
     infos = api.inspect(list(files), markers, up, forward, units=units)
     if as_json:
         out_console.print_json(json.dumps(infos))
@@ -406,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
         with interrupt.handlers():
             return _run(argv)
     except interrupt.Interrupted as exc:
-        _error(f"interrupted; {exc.outcome or 'nothing written'}", prefix="spinedesign")
+        err_console.print(exc.line(), highlight=False, markup=False, emoji=False, soft_wrap=True)
         return exc.exit_code
 
 
@@ -430,8 +423,8 @@ def _run(argv: list[str] | None) -> int:
     return 0
 
 
-def _error(text: str, prefix: str = "spinedesign: error") -> None:
-    err_console.print(f"{prefix}: {' '.join(text.split())}", highlight=False, markup=False, emoji=False,
+def _error(text: str) -> None:
+    err_console.print(f"spinedesign: error: {' '.join(text.split())}", highlight=False, markup=False, emoji=False,
                       soft_wrap=True)
 
 

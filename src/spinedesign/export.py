@@ -33,7 +33,7 @@ import pandas as pd
 
 from .transaction import OutputSet
 from .hardware import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table
-from .names import check_file_names, check_model_names, file_stem, model_name, text_cells
+from .names import file_stem, model_name, text_cells
 from .robot import RobotDesign
 from .spec import PLOT_FILES, build_spec, links_table
 
@@ -99,16 +99,10 @@ def _segment_pitch(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float, f
     return (p0 + p1) / 2, float(np.linalg.norm(d)), float(np.arctan2(d[0], d[1]))
 
 
-def _safe(name: str) -> str:
-    """A study or marker name as a URDF, MJCF and OpenSim name (see :mod:`.names`)."""
-    return model_name(name)
-
-
 def _marker_names(robot: RobotDesign) -> list[str]:
-    """The markers' model names; the study refused names that clean to one
-    when it loaded, so two equal ones here are a bug, never a silent duplicate."""
-    check_model_names(robot.marker_names, error=ValueError)
-    return [_safe(m) for m in robot.marker_names]
+    """The markers' model names, unique: a design whose names clean to one is
+    refused when it is read (:func:`.robot.design_from_dict`)."""
+    return [model_name(m) for m in robot.marker_names]
 
 
 def _xml_bytes(root: ET.Element) -> bytes:
@@ -142,7 +136,7 @@ def _joint_damping(sizing: Sizing, j: int) -> float:
 # --------------------------------------------------------------------------- #
 def urdf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
     """The robot as URDF (z up, metres, radians)."""
-    root = ET.Element("robot", name=_safe(f"spinedesign_{robot.study}"))
+    root = ET.Element("robot", name=model_name(f"spinedesign_{robot.study}"))
     ET.SubElement(ET.SubElement(root, "material", name="aluminium"), "color", rgba="0.75 0.76 0.78 1")
     bodies = body_masses(robot, sizing)
     names = ["base_link"] + [f"link_{a}" for a in range(1, robot.n_joints + 1)]
@@ -192,7 +186,7 @@ def urdf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
 def mjcf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
     """The robot as MuJoCo MJCF (z up, radians), one motor per joint limited
     to the actuator's effort, markers as sites."""
-    root = ET.Element("mujoco", model=_safe(f"spinedesign_{robot.study}"))
+    root = ET.Element("mujoco", model=model_name(f"spinedesign_{robot.study}"))
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     ET.SubElement(root, "option", gravity="0 0 -9.80665", timestep="0.002", integrator="implicitfast")
     default = ET.SubElement(root, "default")
@@ -254,7 +248,7 @@ def osim_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
     """The robot as an OpenSim 4 model (y up, metres): bodies with the mass
     model, pin joints with clamped ranges, a marker set of the virtual markers."""
     doc = ET.Element("OpenSimDocument", Version="40000")
-    model = _sub(doc, "Model", name=_safe(f"spinedesign_{robot.study}"))
+    model = _sub(doc, "Model", name=model_name(f"spinedesign_{robot.study}"))
     _sub(model, "credits", "spinedesign")
     _sub(model, "length_units", "meters")
     _sub(model, "force_units", "N")
@@ -373,7 +367,6 @@ def _render(kind: str, robot: RobotDesign, sizing: Sizing, scratch: Path) -> Non
     elif kind == "trajectories":
         folder = scratch / "trajectories"
         folder.mkdir()
-        check_file_names([m.trial for m in robot.motions], error=ValueError)  # refused on load: a bug here
         names = [trajectory_file_name(m.trial) for m in robot.motions]
         for k, name in enumerate(names):
             trajectory_table(robot, sizing, k).to_csv(folder / name, index=False)

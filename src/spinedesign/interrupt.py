@@ -36,6 +36,10 @@ class Interrupted(BaseException):
     def exit_code(self) -> int:
         return EXIT_CODES.get(self.signum, 128 + self.signum)
 
+    def line(self) -> str:
+        """The one line the command line ends with."""
+        return f"spinedesign: interrupted; {self.outcome or 'nothing written'}"
+
 
 _held: list[int] = []
 _depth = 0
@@ -82,6 +86,20 @@ def deferred() -> Iterator[None]:
         raise Interrupted(signum)
 
 
+@contextmanager
+def ignored() -> Iterator[None]:
+    """Ignore Ctrl-C for the block (main thread only): processes started in it
+    inherit the ignoring, so a Ctrl-C during their start-up reaches only us."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def run(main, argv: list[str] | None = None) -> int:
     """Call ``main(argv)`` (a command line's entry point, imported inside) with
     the handlers installed before the heavy imports start: Ctrl-C during
@@ -92,13 +110,6 @@ def run(main, argv: list[str] | None = None) -> int:
     except Interrupted as exc:
         import sys
 
-        print(f"spinedesign: interrupted; {exc.outcome or 'nothing written'}", file=sys.stderr)
+        print(exc.line(), file=sys.stderr)
         return exc.exit_code
 
-
-def check() -> None:
-    """Raise a signal held so far (for loops that run deferred for long)."""
-    if _depth == 0 and _held:
-        signum = _held[0]
-        _held.clear()
-        raise Interrupted(signum)

@@ -370,7 +370,6 @@ def load_study(spec: ProblemSpec) -> Study:
         names.append(ts.name or path.stem)
         raws.append(trial)
         spines.append(spine)
-    _check_unique(names)
     check_study_names(names, [p.name for p in points])  # one file per trial, one model name per marker
     static = None
     if spec.reference.kind == "static":
@@ -545,14 +544,6 @@ def _check_duration(path: Path, trial: Trial) -> None:
     if trial.n_frames / trial.rate_hz < MIN_TRIAL_S:
         log.warning("%s: only %.2f s long (%d frames at %g Hz); short trials say little about motion", path,
                     trial.n_frames / trial.rate_hz, trial.n_frames, trial.rate_hz)
-
-
-def _check_unique(names: list[str]) -> None:
-    seen = set()
-    for n in names:
-        if n in seen:
-            raise ProblemError(f"trials: two trials are named {n!r}; give them distinct 'name' keys")
-        seen.add(n)
 
 
 def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial],

@@ -21,7 +21,6 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from . import __version__  # noqa: E402
-from .transaction import OutputSet  # noqa: E402
 from .chain import Chain, forward, joint_positions  # noqa: E402
 from .design import Design  # noqa: E402
 from .names import plot_text  # noqa: E402
@@ -404,11 +403,3 @@ def render_outputs(folder: Path, study: Study, result, design: Design, record: d
     (folder / "design.json").write_text(json.dumps(record, indent=2) + "\n")
     plot_error_vs_joints(result, folder / "error_vs_joints.png")
     plot_postures(study, result, folder / "postures.png")
-
-
-def write_outputs(out: Path, study: Study, result, design: Design, force: bool,
-                  record: dict | None = None) -> list[Path]:
-    """Write the fit's outputs into ``out`` as one set; returns the paths written."""
-    with OutputSet(out, OUTPUT_FILES, force) as outputs:
-        render_outputs(outputs.scratch, study, result, design, record)
-        return outputs.commit()

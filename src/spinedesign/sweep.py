@@ -33,7 +33,6 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import product
@@ -440,7 +439,7 @@ def _payload(unit: Unit, todo: list[Case]) -> dict:
             "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
 
 
-def _worker_init(threads: int, parent: int | None = None) -> None:
+def _worker_init(threads: int, parent: int) -> None:
     """Share the cores among the workers: each search's compiled kernels run
     on ``threads`` threads (the per-frame solves are independent, so the
     results do not depend on it)."""
@@ -450,7 +449,7 @@ def _worker_init(threads: int, parent: int | None = None) -> None:
 
     # Ctrl-C reaches the whole process group; the parent stops the workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent(parent if parent is not None else os.getppid())
+    _die_with_parent(parent)
     numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
 
 
@@ -477,21 +476,6 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="spinedesign-parent-watch").start()
 
 
-@contextmanager
-def _ctrl_c_ignored() -> Iterator[None]:
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -509,7 +493,7 @@ def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
     try:
         # The workers start while Ctrl-C is ignored, and so inherit that:
         # a Ctrl-C during their imports must not print their tracebacks.
-        with _ctrl_c_ignored():
+        with interrupt.ignored():
             futures = [pool.submit(run_unit, p) for p in payloads]
         for f in as_completed(futures):
             yield f.result()

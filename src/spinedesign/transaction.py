@@ -53,6 +53,7 @@ from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 
 from . import interrupt
+from ._atomic import current_umask
 from .errors import OutputError
 
 log = logging.getLogger(__name__)
@@ -97,8 +98,6 @@ def exchange(a: Path, b: Path) -> bool:
 def _pid_alive(pid: int) -> bool:
     if pid <= 0:
         return False  # an old-style scratch folder, without the writer's id
-    if pid == os.getpid():
-        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -197,6 +196,9 @@ def read_manifest(folder: Path) -> set[str] | None:
 
 
 def _write_json(path: Path, data: dict) -> None:
+    """Write a manifest or journal atomically. Not :func:`._atomic.atomic_write_text`:
+    this temporary file's name starts with the tool's prefix, so that one
+    left by a killed run is removed by :func:`recover`."""
     tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
     with open(tmp, "w", encoding="utf-8") as handle:
         handle.write(json.dumps(data, indent=1, sort_keys=True) + "\n")
@@ -306,8 +308,8 @@ class OutputSet:
         (``export urdf`` replaces robot.urdf in an optimize folder).
     """
 
-    def __init__(self, out: Path | str, names: Sequence[str], force: bool = False, replace_set: bool = False,
-                 tag: str = "new") -> None:
+    def __init__(self, out: Path | str, names: Sequence[str], force: bool = False,
+                 replace_set: bool = False) -> None:
         self.shown = Path(out)
         self.out = Path(os.path.abspath(out))
         if self.out.is_symlink() and self.out.is_dir():
@@ -315,7 +317,6 @@ class OutputSet:
         self.names = tuple(names)
         self.force = force
         self.replace_set = replace_set
-        self.tag = tag
         self.committed = False
         self.scratch: Path
         self._in_folder = False
@@ -359,7 +360,7 @@ class OutputSet:
         else:
             folder, prefix = self.out.parent, _scratch_prefix(self.out, in_folder=False)
         try:
-            return Path(tempfile.mkdtemp(prefix=f"{prefix}{self.tag}-{os.getpid()}-", dir=folder))
+            return Path(tempfile.mkdtemp(prefix=f"{prefix}new-{os.getpid()}-", dir=folder))
         except OSError as exc:
             raise OutputError(f"{self.shown}: cannot be written ({exc.strerror or exc})") from None
 
@@ -493,9 +494,7 @@ class OutputSet:
         if self.out.is_dir():
             os.chmod(self.scratch, stat.S_IMODE(self.out.stat().st_mode))
         else:
-            mask = os.umask(0)
-            os.umask(mask)
-            os.chmod(self.scratch, 0o777 & ~mask)
+            os.chmod(self.scratch, 0o777 & ~current_umask())
 
     def _commit_in_folder(self, keep: list[str], manifest_files: list[str]) -> None:
         written = _files_under(self.scratch)
