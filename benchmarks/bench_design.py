@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from spinedesign.chain import Structure
-from spinedesign.design_fit import DesignOptions, fit_design
-from spinedesign.design_search import DesignSearchOptions, search_designs
-from spinedesign.fit import FitData
+from spinedesign.kinematics.chain import Structure
+from spinedesign.modes.design.fit import DesignOptions, fit_design
+from spinedesign.modes.design.search import DesignSearchOptions, search_designs
+from spinedesign.kinematics.angles import FitData
 from spinedesign.synthetic.planted import planted_chain
 
 OUT = Path(__file__).resolve().parent / "out"

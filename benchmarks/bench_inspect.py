@@ -24,7 +24,7 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from spinedesign import api  # noqa: E402
-from spinedesign.io import read_trial, write_trc  # noqa: E402
+from spinedesign.recordings.readers import read_trial, write_trc  # noqa: E402
 from test_orientation import _person  # noqa: E402
 
 MARKERS = "SACR=mean(LPSI,RPSI),T10,C7"

@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from spinedesign.cli import main
-from spinedesign.export import EXPORT_FILES, mjcf_bytes, write_exports
-from spinedesign.hardware import gravity_torque, size_robot
-from spinedesign.robot import TrialMotion, load_design
+from spinedesign.outputs.exports import EXPORT_FILES, mjcf_bytes, write_exports
+from spinedesign.robot.sizing import gravity_torque, size_robot
+from spinedesign.robot.description import TrialMotion, load_design
 
 OUT = Path(__file__).resolve().parent / "out"
 

@@ -10,7 +10,7 @@ In one run:
    multi-start checks); wall time, microseconds per frame-structure, and
    whether the best 3-joint structure is sites (0, 3, 6);
 4. baseline A: ``scipy.optimize.least_squares`` per frame (residual from
-   ``spinedesign.chain.forward``, Jacobian from ``spinedesign.chain.jacobian``
+   ``spinedesign.kinematics.chain.forward``, Jacobian from ``spinedesign.kinematics.chain.jacobian``
    or 2-point differences, bounds, start at zero) on ``--subsample`` evenly
    spaced frames for a few structures, at scipy's default tolerances (timed)
    and at tight tolerances (for the optimum check);
@@ -21,7 +21,7 @@ In one run:
 6. a compact table on stdout and every figure in ``benchmarks/out/search.json``.
 
 Per-frame costs of every method are recomputed the same way, with
-``spinedesign.chain.forward``: the sum over markers of the squared distance
+``spinedesign.kinematics.chain.forward``: the sum over markers of the squared distance
 between the virtual and the measured marker (m^2).
 
 Usage::
@@ -102,7 +102,7 @@ def loadavg() -> list[float] | None:
 
 def frame_costs(chain, q: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Sum over markers of squared marker distances per frame, m^2."""
-    from spinedesign.chain import forward
+    from spinedesign.kinematics.chain import forward
 
     return ((forward(chain, q) - xy) ** 2).sum(axis=(1, 2))
 
@@ -148,10 +148,10 @@ def extrapolate(per_frame_s: dict[int, float], n_markers: int, max_joints: int, 
 # The steps
 # --------------------------------------------------------------------------- #
 def warm_up(data, reference, names, subjects, lo, hi) -> dict:
-    from spinedesign import _kernels
-    from spinedesign.chain import Chain, Structure
-    from spinedesign.fit import fit_chains
-    from spinedesign.search import Group, SearchOptions, search_structures
+    from spinedesign.kinematics import _kernels
+    from spinedesign.kinematics.chain import Chain, Structure
+    from spinedesign.kinematics.angles import fit_chains
+    from spinedesign.modes.paper.search import Group, SearchOptions, search_structures
 
     t0 = time.perf_counter()
     tiny = data.subset(np.arange(min(20, data.n_frames)))
@@ -184,7 +184,7 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
 
 
 def run_ours(data, reference, names, subjects, lo, hi, verify: bool, repeat: int) -> tuple[dict, object]:
-    from spinedesign.search import Group, SearchOptions, search_structures
+    from spinedesign.modes.paper.search import Group, SearchOptions, search_structures
 
     opts = SearchOptions(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi,
                          verify_best=verify)
@@ -229,7 +229,7 @@ def run_scipy(chains, data, frames, lo, hi, jac: str, tol: float | None) -> dict
     the angles, time and evaluation counts."""
     from scipy.optimize import least_squares
 
-    from spinedesign.chain import forward, jacobian
+    from spinedesign.kinematics.chain import forward, jacobian
 
     kw = {} if tol is None else {"ftol": tol, "xtol": tol, "gtol": tol}
     out = {}
@@ -314,10 +314,10 @@ def main(argv: list[str] | None = None) -> int:
                     "load_start": loadavg()}
 
     t0 = time.perf_counter()
-    from spinedesign.chain import Chain, Structure
-    from spinedesign.fit import FitData
+    from spinedesign.kinematics.chain import Chain, Structure
+    from spinedesign.kinematics.angles import FitData
     from spinedesign.synthetic.planted import planted_chain
-    import spinedesign.search  # noqa: F401 - import time belongs here
+    import spinedesign.modes.paper.search  # noqa: F401 - import time belongs here
 
     report["import_s"] = time.perf_counter() - t0
     if args.threads:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from spinedesign import api
 from spinedesign.errors import InfeasibleError
-from spinedesign.sweep import Axis, SweepOptions, plan_cases, run_sweep
+from spinedesign.sweep.run import Axis, SweepOptions, plan_cases, run_sweep
 
 OUT = Path(__file__).resolve().parent / "out"
 

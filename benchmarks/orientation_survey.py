@@ -5,7 +5,7 @@ stoop lifts, the Bandai bows), makes hostile variants of each (the person
 turned by 30, 90, 180 and -90 degrees about up; the lab turned so that +y or
 -y is up; the file's own up hint replaced by a wrong one; only the spine
 markers kept, so that anatomy cannot help) and orients every variant as
-``spinedesign optimize`` would (:func:`spinedesign.problem.orient_recordings`).
+``spinedesign optimize`` would (:func:`spinedesign.study.problem.orient_recordings`).
 
 The truth: for the original files, the anatomical forward measured by hand
 (pelvis, chest, feet, head markers, checked against each other; up from the
@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from spinedesign.errors import SpineDesignError
-from spinedesign.io import read_trial
-from spinedesign.markers import parse_markers, spine_positions
-from spinedesign.plane import PlaneOptions, Recording
-from spinedesign.problem import orient_recordings
-from spinedesign.trial import Trial
+from spinedesign.recordings.readers import read_trial
+from spinedesign.study.markers import parse_markers, spine_positions
+from spinedesign.study.plane import PlaneOptions, Recording
+from spinedesign.study.problem import orient_recordings
+from spinedesign.recordings.trial import Trial
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 TP = DATA / "third-party-samples"

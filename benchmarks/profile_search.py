@@ -41,9 +41,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from pyinstrument import Profiler
 
-    from spinedesign.chain import Chain, Structure
-    from spinedesign.fit import FitData, fit_chains
-    from spinedesign.search import Group, SearchOptions, search_structures
+    from spinedesign.kinematics.chain import Chain, Structure
+    from spinedesign.kinematics.angles import FitData, fit_chains
+    from spinedesign.modes.paper.search import Group, SearchOptions, search_structures
     from spinedesign.synthetic.planted import planted_chain
 
     lo, hi = float(np.deg2rad(-3.0)), float(np.deg2rad(17.0))

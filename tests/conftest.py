@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from spinedesign.fit import FitData
+from spinedesign.kinematics.angles import FitData
 from spinedesign.synthetic.planted import PlantedData, planted_chain
 
 

@@ -1,4 +1,4 @@
-"""Animations and stroboscopic pictures (spinedesign.animate) on a synthetic chain."""
+"""Animations and stroboscopic pictures (spinedesign.outputs.animations) on a synthetic chain."""
 
 from __future__ import annotations
 
@@ -10,15 +10,9 @@ import pytest
 from spinedesign.errors import OutputError
 from PIL import Image
 
-from spinedesign import animate
-from spinedesign.animate import (
-    ffmpeg_available,
-    resample_frames,
-    shared_limits,
-    write_comparison,
-    write_stimulus,
-    write_stroboscope,
-)
+from spinedesign.outputs import animations as animate
+from spinedesign.outputs.animations import (ffmpeg_available, resample_frames, shared_limits,
+                                            write_comparison, write_stimulus, write_stroboscope)
 
 RATE_HZ = 100.0
 DPI = 30  # small pictures keep the tests fast

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from spinedesign.api import default_problem_path
-from spinedesign.problem import read_problem
+from spinedesign.study.problem import read_problem
 from spinedesign.synthetic.bundle import write_bundle
 
 

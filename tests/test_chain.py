@@ -7,8 +7,8 @@ from math import comb
 import numpy as np
 import pytest
 
-from spinedesign.chain import (Chain, Structure, all_structures, casadi_forward, forward, jacobian,
-                               joint_positions)
+from spinedesign.kinematics.chain import (Chain, Structure, all_structures, casadi_forward, forward,
+                                          jacobian, joint_positions)
 from spinedesign.synthetic.planted import rest_posture
 
 

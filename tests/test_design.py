@@ -7,11 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from spinedesign.chain import Structure
-from spinedesign.design_fit import (Bands, DesignOptions, _Model, dense_qp, design_violations_of_centres,
-                                    feasible_centres, fit_design, frame_residual, start_chain)
-from spinedesign.design_search import DesignSearchOptions, GroupBounds, search_designs
-from spinedesign.fit import FitData, fit_chains
+from spinedesign.kinematics.chain import Structure
+from spinedesign.modes.design.fit import (Bands, DesignOptions, _Model, dense_qp,
+                                          design_violations_of_centres, feasible_centres, fit_design,
+                                          frame_residual, start_chain)
+from spinedesign.modes.design.search import DesignSearchOptions, GroupBounds, search_designs
+from spinedesign.kinematics.angles import FitData, fit_chains
 from spinedesign.synthetic.planted import planted_chain
 
 
@@ -91,7 +92,7 @@ def test_design_recovers_deep_centres_where_paper_cannot(deep):
 
 
 def Chain_paper(structure, reference):
-    from spinedesign.chain import Chain
+    from spinedesign.kinematics.chain import Chain
     return Chain.paper(structure, reference)
 
 
@@ -110,7 +111,7 @@ def test_schur_solver_agrees_with_ipopt_on_the_casadi_statement(deep):
 def test_assembled_lagrangian_hessian_equals_casadi_hessian(smooth):
     import casadi as ca
 
-    from spinedesign.design_fit import casadi_problem
+    from spinedesign.modes.design.fit import casadi_problem
 
     pl = planted_chain(9, (0, 3, 6), depth_m=0.04, along=0.5, duration_s=0.2, seed=1)
     data = FitData(pl.xy, pl.trial_of_frame, pl.motions)

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from spinedesign.api import default_problem_path
-from spinedesign.transaction import MANIFEST, OutputSet
+from spinedesign.files.transaction import MANIFEST, OutputSet
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="signals and RLIMIT_FSIZE as on Linux")
 

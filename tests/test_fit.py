@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from spinedesign.chain import Chain, Structure, all_structures, forward, jacobian
-from spinedesign.fit import (FitData, FitResult, GroupRotations, SolverOptions, _coefficients, fit_chains,
-                             procrustes_start)
+from spinedesign.kinematics.chain import Chain, Structure, all_structures, forward, jacobian
+from spinedesign.kinematics.angles import (FitData, FitResult, GroupRotations, SolverOptions, _coefficients,
+                                           fit_chains, procrustes_start)
 from spinedesign.synthetic.planted import planted_chain, rest_posture
 
 TRUE_SITES = (0, 3, 6)
@@ -443,8 +443,8 @@ def test_frame_without_moving_markers_does_not_hang(planted, planted_data):
     fit_chains([planted.chain], planted_data.subset(np.arange(3)), *_bounds(3))  # kernels compiled and cached
     code = textwrap.dedent("""
         import numpy as np
-        from spinedesign.chain import Chain, Structure
-        from spinedesign.fit import FitData, fit_chains
+        from spinedesign.kinematics.chain import Chain, Structure
+        from spinedesign.kinematics.angles import FitData, fit_chains
         from spinedesign.synthetic.planted import rest_posture
         ref = rest_posture(9)
         chain = Chain.paper(Structure.at_sites((0, 3, 6), 9), ref)

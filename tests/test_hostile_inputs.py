@@ -17,11 +17,11 @@ import pytest
 
 import spinedesign
 from spinedesign.errors import DataError, ProblemError
-from spinedesign.hardware import default_catalog_path, load_catalog
-from spinedesign.io import MAX_SAMPLES, excerpt, read_trial, write_trc
-from spinedesign.ratings import SCALES, read_ratings
-from spinedesign.sweep import MAX_AXIS_VALUES, parse_values
-from spinedesign.trial import Trial
+from spinedesign.robot.sizing import default_catalog_path, load_catalog
+from spinedesign.recordings.readers import MAX_SAMPLES, excerpt, read_trial, write_trc
+from spinedesign.impression.ratings import SCALES, read_ratings
+from spinedesign.sweep.run import MAX_AXIS_VALUES, parse_values
+from spinedesign.recordings.trial import Trial
 
 from _cli import one_line_error, run
 

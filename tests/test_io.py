@@ -1,4 +1,4 @@
-"""Tests for spinedesign.io: readers, writers, validation and summaries."""
+"""Tests for spinedesign.recordings.readers: readers, writers, validation and summaries."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from spinedesign.errors import DataError, MarkerError, ProblemError, SpineDesignError
-from spinedesign.io import read_trial, summarize, write_trc, write_wide_csv
-from spinedesign.markers import parse_markers, spine_positions
-from spinedesign.trial import Trial
+from spinedesign.recordings.readers import read_trial, summarize, write_trc, write_wide_csv
+from spinedesign.study.markers import parse_markers, spine_positions
+from spinedesign.recordings.trial import Trial
 
 # --------------------------------------------------------------------------
 # helpers
@@ -776,11 +776,11 @@ def test_c3d_big_endian(tmp_path: Path, int16_scale: float | None) -> None:
 
 
 class _Warnings(logging.Handler):
-    """Collects the warnings of spinedesign.io (however the CLI tests configured logging)."""
+    """Collects the warnings of spinedesign.recordings.readers (however the CLI tests configured logging)."""
 
     def __enter__(self) -> list[str]:
         self.messages: list[str] = []
-        self.logger = logging.getLogger("spinedesign.io")
+        self.logger = logging.getLogger("spinedesign.recordings.readers")
         self.setLevel(logging.WARNING)
         self.logger.addHandler(self)
         return self.messages

@@ -10,12 +10,12 @@ import pandas as pd
 import pytest
 from PIL import Image
 
-from spinedesign import animate
+from spinedesign.outputs import animations as animate
 from _cli import one_line_error, run
 from spinedesign.cli import main
-from spinedesign.media import load_measured, model_motions
-from spinedesign.ratings import SCALES
-from spinedesign.robot import load_design
+from spinedesign.impression.workflow import load_measured, model_motions
+from spinedesign.impression.ratings import SCALES
+from spinedesign.robot.description import load_design
 
 
 def test_animate_writes_gif_mp4_and_stroboscope(made, tmp_path, capsys):

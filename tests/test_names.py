@@ -22,11 +22,12 @@ from markdown_it import MarkdownIt
 from markdown_it.common.utils import escapeHtml
 
 from spinedesign.errors import DataError, MarkerError, ProblemError
-from spinedesign.io import write_trc
-from spinedesign.transaction import MANIFEST
-from spinedesign.names import (MAX_NAME_BYTES, check_file_names, check_model_names, check_study_names, file_key,
-                               file_stem, markdown_code, markdown_text, model_name, plot_text, text_cells)
-from spinedesign.robot import load_design
+from spinedesign.recordings.readers import write_trc
+from spinedesign.files.transaction import MANIFEST
+from spinedesign.files.names import (MAX_NAME_BYTES, check_file_names, check_model_names, check_study_names,
+                                     file_key, file_stem, markdown_code, markdown_text, model_name,
+                                     plot_text, text_cells)
+from spinedesign.robot.description import load_design
 from spinedesign.synthetic.planted import planted_chain
 
 pytestmark = [pytest.mark.filterwarnings("ignore:Glyph .* missing from font"),  # random scripts and symbols

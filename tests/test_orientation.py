@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spinedesign import orientation
-from spinedesign.io import read_trial, write_trc
-from spinedesign.markers import parse_markers, spine_positions
-from spinedesign.plane import PlaneOptions, Recording
-from spinedesign.problem import orient_recordings
+from spinedesign.study import orientation
+from spinedesign.recordings.readers import read_trial, write_trc
+from spinedesign.study.markers import parse_markers, spine_positions
+from spinedesign.study.plane import PlaneOptions, Recording
+from spinedesign.study.problem import orient_recordings
 from spinedesign.synthetic.planted import planted_chain
-from spinedesign.trial import Trial
+from spinedesign.recordings.trial import Trial
 
 from _cli import one_line_error, run
 

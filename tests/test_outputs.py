@@ -18,13 +18,13 @@ import pytest
 
 from _cli import one_line_error, run
 from spinedesign.errors import DataError, SizingError
-from spinedesign.export import EXPORT_FILES
-from spinedesign.hardware import (PointMass, cylinder_forces_n, default_catalog_path, gravity_torque, load_catalog,
-                                  size_robot, trial_speeds)
-from spinedesign.io import write_trc
-from spinedesign.problem import load_study, problem_from_dict
-from spinedesign.trial import Trial
-from spinedesign.robot import load_design
+from spinedesign.outputs.exports import EXPORT_FILES
+from spinedesign.robot.sizing import (PointMass, cylinder_forces_n, default_catalog_path, gravity_torque,
+                                      load_catalog, size_robot, trial_speeds)
+from spinedesign.recordings.readers import write_trc
+from spinedesign.study.problem import load_study, problem_from_dict
+from spinedesign.recordings.trial import Trial
+from spinedesign.robot.description import load_design
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -11,11 +11,11 @@ import pandas as pd
 import pytest
 from _cli import run
 
-from spinedesign.hardware import default_catalog_path
+from spinedesign.robot.sizing import default_catalog_path
 
-from spinedesign.io import write_trc
+from spinedesign.recordings.readers import write_trc
 from spinedesign.synthetic.planted import planted_chain
-from spinedesign.trial import Trial
+from spinedesign.recordings.trial import Trial
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 MILLARD = SHARED / "millard2017-stoop" / "VUA2UHEI" / "3D"

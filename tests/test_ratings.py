@@ -1,4 +1,4 @@
-"""Tests for spinedesign.ratings: blinded sheets, reading, statistics and outputs."""
+"""Tests for spinedesign.impression.ratings: blinded sheets, reading, statistics and outputs."""
 
 from __future__ import annotations
 
@@ -12,21 +12,9 @@ import pytest
 from scipy import stats
 
 from spinedesign.errors import DataError, OutputError
-from spinedesign.ratings import (
-    ANALYSIS_FILES,
-    SCALES,
-    SD_PAIRS,
-    analyse,
-    holm,
-    plot_boxes,
-    rank_biserial,
-    read_ratings,
-    sheet_instructions,
-    stimulus_plan,
-    write_analysis,
-    write_key,
-    write_rating_sheet,
-)
+from spinedesign.impression.ratings import (ANALYSIS_FILES, SCALES, SD_PAIRS, analyse, holm, plot_boxes,
+                                            rank_biserial, read_ratings, sheet_instructions, stimulus_plan,
+                                            write_analysis, write_key, write_rating_sheet)
 
 MODELS = ["original", "1", "2", "3", "4"]
 MOTIONS = ["bowing", "stretching", "raising", "typing"]

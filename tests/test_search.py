@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from spinedesign.chain import forward
-from spinedesign.design import check_design, make_design, violations
+from spinedesign.kinematics.chain import forward
+from spinedesign.dimension.spine import check_design, make_design, violations
 from spinedesign.errors import InfeasibleError, SolverError
-from spinedesign.fit import FitData
-from spinedesign.search import (Group, SearchOptions, check_feasible, choose_design, joint_spacing, max_feasible_joints,
-                                search_structures)
+from spinedesign.kinematics.angles import FitData
+from spinedesign.modes.paper.search import (Group, SearchOptions, check_feasible, choose_design,
+                                            joint_spacing, max_feasible_joints, search_structures)
 from spinedesign.synthetic.planted import planted_chain
 
 NAMES = tuple(f"M{i}" for i in range(9))

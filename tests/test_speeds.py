@@ -12,11 +12,12 @@ from pydantic import ValidationError
 
 from spinedesign.cli import main
 from spinedesign.errors import ProblemError
-from spinedesign.hardware import joint_table, size_robot, trial_speeds
-from spinedesign.io import write_trc
-from spinedesign.problem import HardwareSpec, problem_from_dict
-from spinedesign.robot import MIN_SPEED_FRAMES, TrialMotion, design_from_dict, joint_speed, load_design
-from spinedesign.spec import build_spec
+from spinedesign.robot.sizing import joint_table, size_robot, trial_speeds
+from spinedesign.recordings.readers import write_trc
+from spinedesign.study.problem import HardwareSpec, problem_from_dict
+from spinedesign.robot.description import (MIN_SPEED_FRAMES, TrialMotion, design_from_dict, joint_speed,
+                                           load_design)
+from spinedesign.outputs.sheet import build_spec
 from spinedesign.synthetic.planted import planted_chain
 
 RATE = 120.0

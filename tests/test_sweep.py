@@ -17,10 +17,10 @@ import pytest
 from _cli import one_line_error, run
 from spinedesign import api
 from spinedesign.errors import ProblemError
-from spinedesign.problem import read_problem
-from spinedesign.sweep import (Axis, SweepOptions, parse_ranges, parse_values, plan_cases, plan_units,
-                               run_sweep)
-from spinedesign.sweep_plots import pareto_front
+from spinedesign.study.problem import read_problem
+from spinedesign.sweep.run import (Axis, SweepOptions, parse_ranges, parse_values, plan_cases, plan_units,
+                                   run_sweep)
+from spinedesign.sweep.plots import pareto_front
 
 PAPER = api.Overrides(mode="paper")
 

@@ -1,4 +1,4 @@
-"""The output set as one transaction (spinedesign.transaction): swap and
+"""The output set as one transaction (spinedesign.files.transaction): swap and
 in-folder commits, ownership by manifest, recovery after a crash, and
 Ctrl-C in each phase of ``optimize`` (in-process, a real SIGINT)."""
 
@@ -11,9 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from spinedesign import api, export, transaction
+from spinedesign import api
+from spinedesign.outputs import exports as export
+from spinedesign.files import transaction
 from spinedesign.errors import OutputError
-from spinedesign.transaction import MANIFEST, OutputSet
+from spinedesign.files.transaction import MANIFEST, OutputSet
 
 from _cli import one_line_error, run
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spinedesign.io import read_trial
-from spinedesign.markers import parse_markers, spine_positions
+from spinedesign.recordings.readers import read_trial
+from spinedesign.study.markers import parse_markers, spine_positions
 
 SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "data" / "third-party-samples"
 

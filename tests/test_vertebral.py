@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from spinedesign.synthetic import vertebral as V
-from spinedesign.trial import Trial
+from spinedesign.recordings.trial import Trial
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import sys
 
-from .interrupt import run
+from spinedesign.interrupt import run
 
 
 def _cli(argv: list[str] | None) -> int:
-    from .cli import main
+    from spinedesign.cli import main
 
     return main(argv)
 

@@ -10,24 +10,24 @@ from typing import Callable
 
 import numpy as np
 
-from .chain import Structure
-from .design import Design, check_design, make_design, make_free_design
-from .design_fit import DesignOptions, fit_design
-from .design_search import DesignSearchOptions, DesignSearchResult, search_designs
-from .errors import DataError, ProblemError, SizingError
-from .export import EXPORT_KINDS, export_names, render_exports
-from .hardware import Catalog, Sizing, load_catalog, size_robot
-from .fit import SolverOptions
-from .io import check_units, read_trial, summarize
-from .markers import parse_markers, spine_length, spine_positions
-from .names import file_stem
-from .plane import PlaneOptions, Recording, axis_label, planarity
-from .problem import (ProblemSpec, ReferenceSpec, Study, load_study, orient_recordings, problem_from_dict,
-                      read_problem, resolve_base, rest_frames)
-from .report import OUTPUT_FILES, design_dict, render_outputs
-from .robot import RobotDesign, design_from_dict, load_design
-from .search import SearchOptions, SearchResult, search_structures
-from .transaction import OutputSet
+from spinedesign.kinematics.chain import Structure
+from spinedesign.dimension.spine import Design, check_design, make_design, make_free_design
+from spinedesign.modes.design.fit import DesignOptions, fit_design
+from spinedesign.modes.design.search import DesignSearchOptions, DesignSearchResult, search_designs
+from spinedesign.errors import DataError, ProblemError, SizingError
+from spinedesign.outputs.exports import EXPORT_KINDS, export_names, render_exports
+from spinedesign.robot.sizing import Catalog, Sizing, load_catalog, size_robot
+from spinedesign.kinematics.angles import SolverOptions
+from spinedesign.recordings.readers import check_units, read_trial, summarize
+from spinedesign.study.markers import parse_markers, spine_length, spine_positions
+from spinedesign.files.names import file_stem
+from spinedesign.study.plane import PlaneOptions, Recording, axis_label, planarity
+from spinedesign.study.problem import (ProblemSpec, ReferenceSpec, Study, load_study, orient_recordings,
+                                       problem_from_dict, read_problem, resolve_base, rest_frames)
+from spinedesign.outputs.report import OUTPUT_FILES, design_dict, render_outputs
+from spinedesign.robot.description import RobotDesign, design_from_dict, load_design
+from spinedesign.modes.paper.search import SearchOptions, SearchResult, search_structures
+from spinedesign.files.transaction import OutputSet
 
 log = logging.getLogger(__name__)
 
@@ -342,7 +342,8 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
     """Plan every case of a sweep (the problem's ``[sweep]`` table, then the
     axes given here, which win on the same key) and run the ones not stored
     yet (default folder ``results/<study>-sweep/``)."""
-    from .sweep import AXIS_OPTIONS, Axis, SweepOptions, axes_from_table, parse_axis, plan_cases, run_sweep
+    from spinedesign.sweep.run import (AXIS_OPTIONS, Axis, SweepOptions, axes_from_table, parse_axis, plan_cases,
+                                       run_sweep)
 
     spec = build_problem(inputs, overrides)
     chosen = {a.key: a for a in axes_from_table(spec.sweep, "problem")}

@@ -19,8 +19,8 @@ from rich.table import Table
 from rich.markup import escape as esc
 from rich.text import Text
 
-from . import __version__, api, interrupt
-from .errors import SolverError, SpineDesignError
+from spinedesign import __version__, api, interrupt
+from spinedesign.errors import SolverError, SpineDesignError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Design simple robotic spines for androids from human motion capture.")
@@ -292,7 +292,7 @@ def sweep(
     force: bool = typer.Option(False, "--force", help="Forget the stored cases and compute every case again."),
 ) -> None:
     """Run optimize over a grid of constraints, in parallel and resumably."""
-    from .sweep import SweepOptions
+    from spinedesign.sweep.run import SweepOptions
 
     _setup_logging(False)
     overrides = api.Overrides(markers=markers, reference=reference, up=up, forward=forward, base=base,
@@ -332,7 +332,7 @@ def animate(
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
 ) -> None:
     """Line animations of measured vs robot motion (Fig. 9) and stroboscopes (Fig. 12)."""
-    from . import media
+    from spinedesign.impression import workflow as media
 
     _setup_logging(False)
     written = media.write_animations(design, out, list(trial or []), fps, force, mp4)
@@ -352,7 +352,7 @@ def study(
 ) -> None:
     """Prepare an impression study: blinded stimuli of the original motion and
     the best model per joint count, a rating sheet (7 SD pairs, 1-7) and its key."""
-    from . import media
+    from spinedesign.impression import workflow as media
 
     _setup_logging(False)
     written = media.prepare_study(design, out, seed, raters, list(trial or []), fps, force)
@@ -371,7 +371,7 @@ def ratings(
 ) -> None:
     """Analyse filled rating sheets: box plots (Fig. 10), Friedman and
     Holm-corrected pairwise Wilcoxon tests with effect sizes."""
-    from . import media
+    from spinedesign.impression import workflow as media
 
     _setup_logging(False)
     first = Path(sheets[0])

@@ -12,8 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..io import write_trc
-from .vertebral import MARKERS, default_study
+from spinedesign.recordings.readers import write_trc
+from spinedesign.synthetic.vertebral import MARKERS, default_study
 
 SEED = 0
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..chain import Chain, Structure, forward
-from ..trial import Trial
+from spinedesign.kinematics.chain import Chain, Structure, forward
+from spinedesign.recordings.trial import Trial
 
 
 @dataclass(frozen=True)

@@ -199,7 +199,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ..trial import Trial
+from spinedesign.recordings.trial import Trial
 
 __all__ = [
     "JOINTS",

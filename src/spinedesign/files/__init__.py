@@ -1,0 +1,1 @@
+"""Files: atomic writes, output transactions, safe names, bounded reads."""

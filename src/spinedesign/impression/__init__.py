@@ -1,0 +1,1 @@
+"""The impression study: stimuli, rating sheets and their analysis (paper Sec. III)."""

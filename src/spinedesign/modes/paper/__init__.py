@@ -1,0 +1,1 @@
+"""Paper mode: links copied from the reference posture, angles fitted per frame."""

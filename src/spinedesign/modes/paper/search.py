@@ -1,0 +1,326 @@
+"""The search over structures: which marker sites carry the joints.
+
+Paper mode (Sec. II.C): every structure of 1..N joints among the M-1 sites
+(markers 0..M-2) is fitted to every frame, each subject with links copied from
+its own reference posture (as the paper fits each subject); a structure is
+feasible when every joint-to-joint distance in the mean reference posture is
+at least the minimum link length. For each joint count the feasible structure with the lowest error is
+the best; the design is the fewest joints whose best RMS lies within
+``tolerance`` of the best RMS with the most joints allowed.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from itertools import combinations
+from typing import Callable
+
+import numpy as np
+
+from spinedesign.kinematics.chain import Chain, Structure
+from spinedesign.errors import InfeasibleError, ProblemError
+from spinedesign.kinematics.angles import (ErrorSummary, FitData, FitResult, GroupRotations, SolverOptions,
+                                           fit_chains)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SearchOptions:
+    """What to search, in SI units.
+
+    Attributes
+    ----------
+    max_joints : int
+    min_link_m : float
+        Minimum distance between consecutive joint centres (reference posture).
+    joint_lo_rad, joint_hi_rad : float
+        Joint range, forward-positive, relative to the lower link.
+    tolerance : float
+        Choose the fewest joints whose best RMS is within this fraction of the
+        best RMS at ``max_joints``.
+    verify_best : bool
+        Re-fit the best structure of each joint count, and every contender
+        within ``verify_margin`` of it, with the multi-start check
+        (reference-posture, random and neighbour-frame restarts). Restarts
+        only lower an error, so a structure further than the margin above the
+        best cannot overtake it unless restarts gain more than that.
+    verify_margin : float
+        Relative SSE margin of the contenders.
+    solver : SolverOptions
+    """
+
+    max_joints: int = 4
+    min_link_m: float = 0.1
+    joint_lo_rad: float = float(np.deg2rad(-3.0))
+    joint_hi_rad: float = float(np.deg2rad(17.0))
+    tolerance: float = 0.10
+    verify_best: bool = True
+    verify_margin: float = 0.05
+    solver: SolverOptions = field(default_factory=SolverOptions)
+
+
+@dataclass(frozen=True)
+class Group:
+    """Frames that share one reference posture: usually one subject's trials.
+
+    Attributes
+    ----------
+    name : str
+    data : FitData
+        The group's frames, sagittal, metres.
+    reference : np.ndarray
+        The group's reference posture, shape (M, 2), metres: in the paper's
+        model every link is a rigid copy of it.
+    """
+
+    name: str
+    data: FitData
+    reference: np.ndarray
+
+
+@dataclass(frozen=True)
+class PooledFit(ErrorSummary):
+    """One structure fitted to every group, each with its own reference
+    posture; errors pool every observed sample of every group."""
+
+    parts: tuple[FitResult, ...]
+
+    @property
+    def sse_m2(self) -> float:
+        return float(sum(p.sse_m2 for p in self.parts))
+
+    @property
+    def n_samples(self) -> int:
+        return int(sum(p.n_samples for p in self.parts))
+
+    @property
+    def max_m(self) -> float:
+        return float(max(p.max_m for p in self.parts))
+
+    @property
+    def n_unconverged(self) -> int:
+        return int(sum(p.n_unconverged for p in self.parts))
+
+    @property
+    def restart_improved_frames(self) -> int:
+        return int(sum(p.restart_improved_frames for p in self.parts))
+
+    @property
+    def restart_gain_m2(self) -> float:
+        return float(sum(p.restart_gain_m2 for p in self.parts))
+
+
+@dataclass(frozen=True)
+class StructureScore:
+    """One structure's fit and feasibility."""
+
+    structure: Structure
+    label: str
+    feasible: bool
+    shortest_link_m: float
+    fit: PooledFit
+    subject_mse_m2: dict[str, float]
+    verified: bool = False
+
+    @property
+    def n_joints(self) -> int:
+        return self.structure.n_joints
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Every structure's score, the best per joint count, and the design."""
+
+    scores: tuple[StructureScore, ...]
+    best: dict[int, StructureScore]
+    chosen: StructureScore
+    options: SearchOptions
+    elapsed_s: float
+    max_feasible_joints: int
+    reference: np.ndarray  # (M, 2) the robot's: the mean of the groups' reference postures
+    groups: tuple[str, ...]
+
+    def subject_correlation(self) -> dict | None:
+        """Pearson and Spearman correlation of the per-structure errors of the
+        first two subjects (the paper's Fig. 8b), over every structure."""
+        return subject_correlation(self.groups, [s.subject_mse_m2 for s in self.scores])
+
+
+def subject_correlation(subjects: tuple[str, ...], errors: list[dict[str, float]]) -> dict | None:
+    """Pearson and Spearman correlation between the first two subjects' errors
+    over structures (``errors``: per structure, subject -> MSE), as in the
+    paper's Fig. 8b; None with fewer than 2 subjects or 3 finite pairs."""
+    subjects = list(subjects)
+    if len(subjects) < 2 or len(errors) < 3:
+        return None
+    a = np.array([e[subjects[0]] for e in errors])
+    b = np.array([e[subjects[1]] for e in errors])
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3:
+        return None
+    rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731 - ties are rare in continuous errors
+    return {"subjects": subjects[:2], "n_structures": int(ok.sum()),
+            "pearson": float(np.corrcoef(a[ok], b[ok])[0, 1]),
+            "spearman": float(np.corrcoef(rank(a[ok]), rank(b[ok]))[0, 1])}
+
+
+def joint_spacing(reference: np.ndarray, sites: tuple[int, ...]) -> float:
+    """Shortest distance between consecutive joint sites, metres (inf for one joint)."""
+    if len(sites) < 2:
+        return float("inf")
+    pts = reference[list(sites)]
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).min())
+
+
+def max_feasible_joints(reference: np.ndarray, min_link_m: float) -> int:
+    """The most joints that fit on the M-1 sites with every consecutive pair at
+    least ``min_link_m`` apart (dynamic programming over the sites)."""
+    n_sites = len(reference) - 1
+    most = np.ones(n_sites, dtype=int)
+    for k in range(n_sites):
+        for j in range(k):
+            if np.linalg.norm(reference[k] - reference[j]) >= min_link_m:
+                most[k] = max(most[k], most[j] + 1)
+    return int(most.max()) if n_sites else 0
+
+
+def check_feasible(reference: np.ndarray, names: tuple[str, ...], options: SearchOptions) -> int:
+    """Raise InfeasibleError if ``max_joints`` cannot be met; return the most
+    joints the minimum link length allows."""
+    if len(reference) < 2:
+        raise ProblemError("markers: need at least 2 spine markers")
+    if options.max_joints > len(reference) - 1:
+        raise InfeasibleError(
+            f"--max-joints {options.max_joints}: {len(reference)} markers give only {len(reference) - 1} joint sites")
+    most = max_feasible_joints(reference, options.min_link_m)
+    if options.max_joints > most:
+        length = float(np.linalg.norm(np.diff(reference, axis=0), axis=1).sum())
+        raise InfeasibleError(
+            f"--max-joints {options.max_joints} with --min-link {options.min_link_m * 1000:g} mm: the back is "
+            f"{length * 1000:.0f} mm from {names[0]} to {names[-1]} and fits at most {most} joint(s) "
+            f"{options.min_link_m * 1000:g} mm apart")
+    return most
+
+
+def search_structures(groups: list[Group], names: tuple[str, ...], options: SearchOptions,
+                      progress: Callable[[int, int], None] | None = None) -> SearchResult:
+    """Fit every structure of 1..max_joints joints (paper mode) and pick the design.
+
+    Each group (subject) is fitted with links copied from its own reference
+    posture; a structure's error pools every group. Feasibility and the
+    robot's dimensions use the mean of the groups' reference postures.
+
+    Parameters
+    ----------
+    groups : list[Group]
+    names : tuple[str, ...]
+        Marker names, bottom to top.
+    options : SearchOptions
+    progress : callable, optional
+        Called as ``progress(done, total)`` in structures.
+    """
+    start = time.perf_counter()
+    reference = np.mean([g.reference for g in groups], axis=0)
+    most = check_feasible(reference, names, options)
+    n_markers = len(reference)
+    rotations = [GroupRotations(g.reference, g.data) for g in groups]
+    counts = [[Structure.at_sites(s, n_markers) for s in combinations(range(n_markers - 1), n)]
+              for n in range(1, options.max_joints + 1)]
+    total = sum(len(c) for c in counts)
+    done = 0
+    scores: list[StructureScore] = []
+    for structures in counts:
+        n = structures[0].n_joints
+        lo, hi = np.full(n, options.joint_lo_rad), np.full(n, options.joint_hi_rad)
+        per_group = [fit_chains([Chain.paper(s, g.reference) for s in structures], g.data, lo, hi, options.solver,
+                                rotations=rot) for g, rot in zip(groups, rotations)]
+        for k, structure in enumerate(structures):
+            parts = tuple(fits[k] for fits in per_group)
+            scores.append(_score(structure, parts, groups, names, reference, options))
+        done += len(structures)
+        if progress:
+            progress(done, total)
+    best = _best_per_count(scores)
+    if options.verify_best:
+        contenders = [s for s in scores if s.feasible and
+                      s.fit.sse_m2 <= best[s.n_joints].fit.sse_m2 * (1 + options.verify_margin)]
+        verified = {s.structure: _verified(s, groups, names, reference, options) for s in contenders}
+        scores = [verified.get(s.structure, s) for s in scores]
+        best = _best_per_count(scores)
+    chosen = choose_design(best, options.tolerance)
+    return SearchResult(tuple(scores), best, chosen, options, time.perf_counter() - start, most, reference,
+                        tuple(g.name for g in groups))
+
+
+def _score(structure: Structure, parts: tuple[FitResult, ...], groups: list[Group], names, reference: np.ndarray,
+           options: SearchOptions, verified: bool = False) -> StructureScore:
+    spacing = joint_spacing(reference, structure.sites)
+    feasible = spacing >= options.min_link_m - 1e-12
+    per_subject = {g.name: p.mse_m2 for g, p in zip(groups, parts)}
+    return StructureScore(structure, structure.label(names), bool(feasible), spacing, PooledFit(parts), per_subject,
+                          verified)
+
+
+def _best_per_count(scores: list[StructureScore]) -> dict[int, StructureScore]:
+    best: dict[int, StructureScore] = {}
+    for s in scores:
+        if not s.feasible:
+            continue
+        cur = best.get(s.n_joints)
+        # Ties (to rounding) go to the structure listed first: lowest sites.
+        if cur is None or s.fit.sse_m2 < cur.fit.sse_m2 * (1 - 1e-12):
+            best[s.n_joints] = s
+    return best
+
+
+def _verified(score: StructureScore, groups: list[Group], names, reference, options: SearchOptions) -> StructureScore:
+    n = score.n_joints
+    lo, hi = np.full(n, options.joint_lo_rad), np.full(n, options.joint_hi_rad)
+    parts = tuple(fit_chains([part.chain], g.data, lo, hi, options.solver, multistart=True)[0]
+                  for part, g in zip(score.fit.parts, groups))
+    fit = PooledFit(parts)
+    if fit.restart_improved_frames:
+        log.warning("structure %s: restarts improved %d frame(s) by %.3g m^2 in all",
+                    score.label, fit.restart_improved_frames, fit.restart_gain_m2)
+    return _score(score.structure, parts, groups, names, reference, options, verified=True)
+
+
+def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
+            options: SearchOptions, verified_cache: dict | None = None) -> SearchResult:
+    """The search as if run with ``options`` (a smaller or equal max_joints,
+    any min_link_m and tolerance; the same joint range and solver): the fits
+    do not depend on the minimum link, so feasibility is flagged again from
+    each structure's joint spacing, the best per count picked again, and any
+    new contender verified as :func:`search_structures` would.
+    ``verified_cache`` (structure -> verified score) saves verifying a
+    structure again for another minimum link of the same search."""
+    cache = {} if verified_cache is None else verified_cache
+    most = check_feasible(result.reference, names, options)
+    scores = [replace(s, feasible=bool(s.shortest_link_m >= options.min_link_m - 1e-12))
+              for s in result.scores if s.n_joints <= options.max_joints]
+    best = _best_per_count(scores)
+    if options.verify_best:
+        contenders = [s for s in scores if s.feasible and
+                      s.fit.sse_m2 <= best[s.n_joints].fit.sse_m2 * (1 + options.verify_margin)]
+        for s in contenders:
+            if not s.verified and s.structure not in cache:
+                cache[s.structure] = _verified(s, groups, names, result.reference, options)
+        verified = {s.structure: s if s.verified else cache[s.structure] for s in contenders}
+        scores = [verified.get(s.structure, s) for s in scores]
+        best = _best_per_count(scores)
+    chosen = choose_design(best, options.tolerance)
+    return SearchResult(tuple(scores), best, chosen, options, result.elapsed_s, most, result.reference,
+                        result.groups)
+
+
+def choose_design(best: dict[int, StructureScore], tolerance: float) -> StructureScore:
+    """The fewest joints whose best RMS is within ``tolerance`` of the best RMS
+    at the largest joint count searched."""
+    top = best[max(best)]
+    for n in sorted(best):
+        if best[n].fit.rms_m <= top.fit.rms_m * (1.0 + tolerance):
+            return best[n]
+    return top

@@ -1,0 +1,1 @@
+"""Recordings: the readers of every motion-capture format, and the trial they make."""

@@ -1,0 +1,1 @@
+"""The robot: its description read from design.json, and its actuator sizing."""

@@ -1,0 +1,1 @@
+"""Constraint sweeps: many optimizations sharing work, in parallel, resumable."""

@@ -1,0 +1,695 @@
+"""Constraint sweeps: one optimize per combination of settings, sharing work,
+in parallel, resumable.
+
+A sweep is a base problem and axes: dotted problem keys (such as
+``constraints.min_link_mm``) with the values to try, plus ``subject`` to run
+every subject alone. Every combination is a *case*; its id is the hash of its
+whole problem, so the same case always has the same id.
+
+Shared work. Cases that differ only in settings applied after the fit share
+one search, a *unit*: the joint count searched (each count is searched on its
+own, so a search to 6 joints holds the searches to 1..5), the choice
+tolerance, the hardware (sizing only) and, in paper mode, the minimum link
+(paper-mode fits do not depend on it; feasibility is flagged from the joint
+spacing afterwards, see :func:`spinedesign.modes.paper.search.rescore`). Within a worker
+process the loaded study is reused by every unit that reads the same data.
+
+Running. Units go to a local process pool (default: one worker per core) or
+to a Dask distributed cluster. Each finished case is stored at once, atomically,
+as ``cases/<id>.json``; a sweep started again skips every stored case, so a
+killed sweep loses nothing it had finished. A case that fails (infeasible
+constraints, a solver failure) is stored with its reason and does not stop
+the others. The table is built from the stored cases in plan order, so it is
+the same whatever the executor and the number of workers.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from functools import lru_cache
+from itertools import product
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from spinedesign import __version__, interrupt
+from spinedesign.files.atomic import atomic_write_text
+from spinedesign.errors import InfeasibleError, ProblemError, SolverError, SpineDesignError
+from spinedesign.study.problem import ProblemSpec, problem_from_dict
+from spinedesign.files.transaction import OutputSet
+
+#: Settings applied after the fit, so cases that differ only in them share a search.
+_POST_FIT = ("constraints.max_joints", "search.tolerance_pct")
+_POST_FIT_PAPER = _POST_FIT + ("constraints.min_link_mm",)
+
+
+# --------------------------------------------------------------------------- #
+# Axes and their values
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class Axis:
+    """One swept setting: a dotted problem key (or ``subject``) and its values;
+    ``option`` is where they were given (``--min-link``, ``<file>: sweep.<key>``), for messages."""
+
+    key: str
+    values: tuple
+    option: str = field(default="", compare=False)
+
+    @property
+    def column(self) -> str:
+        return self.key.rsplit(".", 1)[-1]
+
+
+#: Most values one axis may have, and most cases a sweep may plan. Counted
+#: before anything is expanded; a sweep of 10,000 cases already takes hours.
+MAX_AXIS_VALUES = 1000
+MAX_CASES = 10_000
+
+
+def _too_many(option: str, text: str, count: float) -> ProblemError:
+    shown = f"{count:.3g}" if count >= 1e6 else f"{int(count)}"
+    return ProblemError(f"{option} {text!r}: {shown} values; an axis takes at most {MAX_AXIS_VALUES}")
+
+
+def parse_values(text: str, option: str, integer: bool = False) -> tuple:
+    """``A..B`` (integers A to B), ``A:B:STEP`` (inclusive), ``x,y,z`` or one
+    value, as numbers: finite, and at most :data:`MAX_AXIS_VALUES` of them
+    (counted before they are made)."""
+    text = str(text).strip()
+    try:
+        if ".." in text and integer:
+            a, b = (int(v) for v in text.split(".."))
+            if b - a + 1 > MAX_AXIS_VALUES:
+                raise _too_many(option, text, b - a + 1)
+            values = tuple(range(a, b + 1))
+        elif ":" in text:
+            a, b, step = (float(v) for v in text.split(":"))
+            if not all(np.isfinite((a, b, step))):
+                raise ProblemError(f"{option} {text!r}: A, B and STEP must be finite numbers")
+            if step <= 0 or b < a:
+                raise ValueError
+            count = np.floor((b - a) / step + 1e-9) + 1
+            if not count <= MAX_AXIS_VALUES:  # also catches a count that overflowed to inf
+                raise _too_many(option, text, count)
+            values = tuple(float(round(a + k * step, 9)) for k in range(int(count)))
+        else:
+            parts = text.split(",")
+            if len(parts) > MAX_AXIS_VALUES:
+                raise _too_many(option, text, len(parts))
+            values = tuple(float(v) for v in parts)
+    except ValueError:
+        raise ProblemError(f"{option} {text!r}: expected A..B, A:B:STEP (inclusive) or a list x,y,z") from None
+    if not all(np.isfinite(values)):
+        raise ProblemError(f"{option} {text!r}: every value must be a finite number")
+    if integer:
+        if any(v != int(v) for v in values):
+            raise ProblemError(f"{option} {text!r}: expected whole numbers")
+        values = tuple(int(v) for v in values)
+    if not values:
+        raise ProblemError(f"{option} {text!r}: no values")
+    return values
+
+
+def parse_ranges(text: str, option: str = "--joint-range") -> tuple:
+    """``LO,HI;LO,HI;...`` in degrees: finite, at most :data:`MAX_AXIS_VALUES` ranges."""
+    parts = str(text).split(";")
+    if len(parts) > MAX_AXIS_VALUES:
+        raise _too_many(option, text, len(parts))
+    out = []
+    for part in parts:
+        try:
+            lo, hi = (float(v) for v in part.split(","))
+        except ValueError:
+            raise ProblemError(f"{option} {text!r}: expected LO,HI;LO,HI;... in degrees") from None
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            raise ProblemError(f"{option} {text!r}: every range must be finite numbers of degrees")
+        out.append([lo, hi])
+    return tuple(out)
+
+
+#: The command line's sweep options and the problem keys they sweep.
+AXIS_OPTIONS = {"constraints.max_joints": "--max-joints", "constraints.min_link_mm": "--min-link",
+                "constraints.joint_range_deg": "--joint-range", "constraints.max_depth_mm": "--max-depth",
+                "search.tolerance_pct": "--tolerance"}
+
+
+def parse_axis(key: str, text: str, option: str) -> Axis:
+    """An axis written as text: joint ranges ``LO,HI;...``, joint counts as
+    whole numbers, anything else as numbers (see :func:`parse_values`)."""
+    if key == "constraints.joint_range_deg":
+        return Axis(key, parse_ranges(text, option), option)
+    return Axis(key, parse_values(text, option, integer=key == "constraints.max_joints"), option)
+
+
+def axes_from_table(table: dict[str, Any], where: str) -> list[Axis]:
+    """A problem file's ``[sweep]`` table: dotted key -> list, or a range string."""
+    axes = []
+    for key, value in table.items():
+        option = f"{where}: sweep.{key}"
+        if isinstance(value, str):
+            axes.append(parse_axis(key, value, option))
+        elif isinstance(value, list) and value:
+            if len(value) > MAX_AXIS_VALUES:
+                raise ProblemError(f"{option}: {len(value)} values; an axis takes at most {MAX_AXIS_VALUES}")
+            axes.append(Axis(key, tuple(value), option))
+        else:
+            raise ProblemError(f"{option}: expected a list of values or a range string")
+    return axes
+
+
+# --------------------------------------------------------------------------- #
+# Cases and units
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class Case:
+    """One combination: its index in the plan, id, swept values and problem."""
+
+    index: int
+    id: str
+    params: dict
+    raw: dict
+
+
+@dataclass(frozen=True)
+class Unit:
+    """Cases that share one search; ``raw`` is the problem searched."""
+
+    key: str
+    raw: dict
+    cases: tuple[Case, ...]
+
+
+def _set(raw: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = raw
+    for p in parts[:-1]:
+        if not isinstance(node.get(p), dict):
+            raise ProblemError(f"sweep: {key!r} is not a problem key")
+        node = node[p]
+    if parts[-1] not in node:
+        raise ProblemError(f"sweep: {key!r} is not a problem key")
+    node[parts[-1]] = value
+
+
+def _canonical(raw: dict) -> str:
+    return json.dumps(raw, sort_keys=True, separators=(",", ":"))
+
+
+def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
+    """Every combination of the axes' values, in order, each a validated
+    problem (a bad value ends with one line naming the option or key). At
+    most :data:`MAX_CASES` combinations, counted before they are made."""
+    n_cases = math.prod(len(a.values) for a in axes)
+    if n_cases > MAX_CASES:
+        sizes = " x ".join(f"{len(a.values)} ({a.option or a.key})" for a in axes)
+        raise ProblemError(f"sweep: {sizes} = {n_cases:,} cases; a sweep plans at most {MAX_CASES:,}")
+    base_raw = base.model_dump(mode="json")
+    base_raw["sweep"] = {}
+    subjects = list(dict.fromkeys(t.subject for t in base.trials))
+    cases, seen = [], set()
+    for combo in product(*[a.values for a in axes]):
+        raw = copy.deepcopy(base_raw)
+        params = {}
+        for axis, value in zip(axes, combo):
+            params[axis.key] = value
+            if axis.key == "subject":
+                if value not in subjects:
+                    raise ProblemError(f"sweep subject {value!r}: not a subject of the study")
+                raw["trials"] = [t for t in raw["trials"] if t["subject"] == value]
+                raw["name"] = f"{base_raw['name']}-{value}"
+            else:
+                _set(raw, axis.key, value)
+        shown = ", ".join(f"{k}={v}" for k, v in params.items())
+        flags = {a.key: f"{a.option} {_typed(v)}" for a, v in zip(axes, combo) if a.option}
+        spec = problem_from_dict(raw, where=f"sweep case ({shown})", flags=flags)
+        raw = spec.model_dump(mode="json")
+        case_id = hashlib.sha256(_canonical(raw).encode()).hexdigest()[:16]
+        if case_id in seen:
+            continue
+        seen.add(case_id)
+        cases.append(Case(len(cases), case_id, params, raw))
+    return cases
+
+
+def _typed(value: Any) -> str:
+    """One swept value as a message shows it: 120, 1e+09, -3,17."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(_typed(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def plan_units(cases: list[Case], share: bool = True) -> list[Unit]:
+    """Group the cases that can share one search (see the module docstring)."""
+    groups: dict[str, list[Case]] = {}
+    for case in cases:
+        if not share:
+            groups[case.id] = [case]
+            continue
+        shared = _POST_FIT_PAPER if case.raw["search"]["mode"] == "paper" else _POST_FIT
+        key_raw = copy.deepcopy(case.raw)
+        for key in shared:
+            _set(key_raw, key, None)
+        key_raw["hardware"] = None
+        key_raw["name"] = None
+        key = hashlib.sha256(_canonical(key_raw).encode()).hexdigest()[:16]
+        groups.setdefault(key, []).append(case)
+    units = []
+    for key, members in groups.items():
+        raw = copy.deepcopy(members[0].raw)
+        raw["constraints"]["max_joints"] = max(c.raw["constraints"]["max_joints"] for c in members)
+        raw["constraints"]["min_link_mm"] = min(c.raw["constraints"]["min_link_mm"] for c in members)
+        units.append(Unit(key, raw, tuple(members)))
+    return units
+
+
+# --------------------------------------------------------------------------- #
+# Running one unit (in a worker process)
+# --------------------------------------------------------------------------- #
+_DATA_KEYS = ("markers", "trials", "plane", "reference", "base_dir")
+
+
+@lru_cache(maxsize=8)
+def _loaded(data_json: str):
+    from spinedesign.study.problem import load_study
+
+    return load_study(problem_from_dict(json.loads(data_json)))
+
+
+def _study(spec: ProblemSpec):
+    """The study of ``spec``, its data read once per process for every unit that shares it."""
+    raw = spec.model_dump(mode="json")
+    return _loaded(_canonical({k: raw[k] for k in _DATA_KEYS})).with_settings(spec)
+
+
+class _Collect(logging.Handler):
+    """Keeps a worker's warnings (a data file's planarity, say) for the
+    records, so that the sweep reports each once instead of every worker
+    printing its own."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def run_unit(payload: dict) -> list[dict]:
+    """Search once for a unit and finish each of its cases; every case comes
+    back as a record (ok, infeasible or failed, with the reason, and the
+    warnings raised on the way)."""
+    root = logging.getLogger("spinedesign")
+    handler, propagate, saved = _Collect(), root.propagate, root.handlers[:]
+    root.handlers[:] = [handler]  # run in the sweep's own process too, nothing is printed twice
+    root.propagate = False
+    try:
+        records = _run_unit(payload)
+    finally:
+        root.handlers[:] = saved
+        root.propagate = propagate
+    warnings = list(dict.fromkeys(handler.messages))
+    for r in records:
+        r["warnings"] = warnings
+    return records
+
+
+def _run_unit(payload: dict) -> list[dict]:
+    from spinedesign import api
+
+    t0 = time.perf_counter()
+    cases = payload["cases"]
+    try:
+        study = _study(problem_from_dict(payload["raw"]))
+        result, most = _search_unit(study)
+    except (SpineDesignError, SolverError) as exc:
+        return [_failure(c, exc, time.perf_counter() - t0) for c in cases]
+    except Exception as exc:  # a bug must not stop the other cases; it is recorded with its type
+        return [_failure(c, exc, time.perf_counter() - t0, unexpected=True) for c in cases]
+    search_s = time.perf_counter() - t0
+    out = []
+    shared: dict = {}  # verified structures and catalogues, reused by the unit's cases
+    for c in cases:
+        t1 = time.perf_counter()
+        try:
+            record = _finish_case(api, study, result, most, c, shared)
+        except (SpineDesignError, SolverError) as exc:
+            record = _failure(c, exc, 0.0)
+        except Exception as exc:
+            record = _failure(c, exc, 0.0, unexpected=True)
+        record["seconds"] = {"unit_search": round(search_s, 3), "case": round(time.perf_counter() - t1, 3)}
+        out.append(record)
+    return out
+
+
+def _search_unit(study):
+    """The unit's search at the most joints its constraints admit."""
+    from dataclasses import replace
+
+    from spinedesign import api
+    from spinedesign.modes.design.search import check_joint_count
+    from spinedesign.modes.paper.search import max_feasible_joints
+
+    spec = study.spec
+    want = spec.constraints.max_joints
+    if spec.search.mode == "paper":
+        most = min(want, len(study.marker_names) - 1,
+                   max_feasible_joints(study.reference, spec.constraints.min_link_mm / 1000))
+    else:
+        options = api.design_options(study)
+        most = 0
+        for k in range(want, 0, -1):
+            try:
+                check_joint_count(study.reference, study.marker_names, replace(options, max_joints=k))
+                most = k
+                break
+            except InfeasibleError:
+                continue
+    if most < 1:
+        raise InfeasibleError(f"--min-link {spec.constraints.min_link_mm:g}: not even one joint fits")
+    searched = spec.model_copy(update={"constraints": spec.constraints.model_copy(update={"max_joints": most})})
+    return api.search_study(study.with_settings(searched)), most
+
+
+def _finish_case(api, study, result, most: int, case: dict, shared: dict) -> dict:
+    from spinedesign.modes.design.search import DesignSearchResult, restrict
+    from spinedesign.modes.paper.search import rescore
+
+    spec = problem_from_dict(case["raw"])
+    mine = study.with_settings(spec)
+    if isinstance(result, DesignSearchResult):
+        if spec.constraints.max_joints > most:
+            from spinedesign.modes.design.search import check_joint_count
+            check_joint_count(mine.reference, mine.marker_names, api.design_options(mine))
+        r = restrict(result, spec.constraints.max_joints, spec.search.tolerance_pct / 100)
+    else:
+        r = rescore(result, mine.groups(), mine.marker_names, api.search_options(mine),
+                    shared.setdefault("verified", {}))
+    design = api.dimension(mine, r)
+    catalogs = shared.setdefault("catalogs", {})
+    if spec.hardware.catalog not in catalogs:
+        catalogs[spec.hardware.catalog] = api.study_catalog(spec)
+    record, robot, sizing = api.finish(mine, r, design, catalogs[spec.hardware.catalog], allow_shortfall=True)
+    return {"id": case["id"], "params": case["params"], "status": "ok", "reason": "",
+            "row": _row(record, robot, sizing), "version": __version__}
+
+
+def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = False) -> dict:
+    status = "infeasible" if isinstance(exc, InfeasibleError) else "failed"
+    reason = " ".join(str(exc).split())
+    if unexpected:
+        reason = f"{type(exc).__name__}: {reason}"
+    return {"id": case["id"], "params": case["params"], "status": status, "reason": reason, "row": {},
+            "version": __version__, "seconds": {"unit_search": round(seconds, 3), "case": 0.0}}
+
+
+def _row(record: dict, robot, sizing) -> dict:
+    from spinedesign.robot.sizing import bom_lines
+
+    lines = bom_lines(robot, sizing)
+    hw = sizing.hardware
+    row = {"joints": "+".join(record["joints"]), "n_joints": record["n_joints"], "rms_mm": record["rms_mm"],
+           "max_mm": record["max_mm"], "buildable": bool(sizing.ok),
+           "shortfall": sizing.shortfalls[0] if sizing.shortfalls else "",
+           "active_constraints": ";".join(record.get("active_constraints", [])),
+           "link_lengths_mm": json.dumps(record["link_lengths_mm"]),
+           "mass_kg": round(float(lines["total_mass_kg"].sum()), 4),
+           "payload_kg": round(hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum()), 4),
+           "cost_eur": round(float(lines["total_cost_eur"].sum()), 2)}
+    for n, best in sorted(record["best"].items(), key=lambda kv: int(kv[0])):
+        row[f"rms_mm_at_{n}"] = best["rms_mm"]
+        row[f"joints_at_{n}"] = best["joints"]
+    return row
+
+
+# --------------------------------------------------------------------------- #
+# Executors
+# --------------------------------------------------------------------------- #
+def _payload(unit: Unit, todo: list[Case]) -> dict:
+    return {"key": unit.key, "raw": unit.raw,
+            "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
+
+
+def _worker_init(threads: int, parent: int) -> None:
+    """Share the cores among the workers: each search's compiled kernels run
+    on ``threads`` threads (the per-frame solves are independent, so the
+    results do not depend on it)."""
+    import signal
+
+    import numba
+
+    # Ctrl-C reaches the whole process group; the parent stops the workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this worker when the sweep that started it is killed (kill -9
+    leaves it no chance to stop its workers): PR_SET_PDEATHSIG on Linux, and
+    a watch on the parent's id everywhere."""
+    import ctypes
+    import signal
+    import threading
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True, name="spinedesign-parent-watch").start()
+
+
+def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    workers = min(workers, len(payloads))
+    if workers == 1:  # no pool to start: the units run here, one after another
+        for p in payloads:
+            yield run_unit(p)
+        return
+    # spawn: numba's and CasADi's threads do not survive a fork safely
+    ctx = multiprocessing.get_context("spawn")
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(threads, os.getpid()))
+    try:
+        # The workers start while Ctrl-C is ignored, and so inherit that:
+        # a Ctrl-C during their imports must not print their tracebacks.
+        with interrupt.ignored():
+            futures = [pool.submit(run_unit, p) for p in payloads]
+        for f in as_completed(futures):
+            yield f.result()
+    except BaseException:  # an interrupt: stop the workers now, not after their searches
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def _dask(payloads: list[dict], workers: int, address: str | None) -> Iterator[list[dict]]:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise ProblemError("--executor dask needs dask.distributed (pip install 'dask[distributed]')") from None
+    cluster = None
+    try:
+        if address:
+            client = Client(address, timeout="10s")
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   host="127.0.0.1")
+            client = Client(cluster)
+    except OSError as exc:
+        raise ProblemError(f"--scheduler {address}: cannot connect ({exc})") from None
+    try:
+        futures = [client.submit(run_unit, p, pure=False, key=f"spinedesign-unit-{p['key']}-{k}")
+                   for k, p in enumerate(payloads)]
+        for f in as_completed(futures):
+            yield f.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- #
+# The sweep
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class SweepOptions:
+    """How to run a sweep."""
+
+    executor: str = "local"  # local | dask
+    workers: int = field(default_factory=lambda: os.cpu_count() or 1)
+    scheduler: str | None = None  # tcp://HOST:PORT
+    share: bool = True
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    table: pd.DataFrame
+    cases: tuple[Case, ...]
+    units: int
+    reused: int
+    computed: int
+    failed: int
+    elapsed_s: float
+    written: tuple[Path, ...]
+    warnings: tuple[str, ...] = ()
+
+
+def _load_record(path: Path, case_id: str) -> dict | None:
+    if not path.is_file():  # missing, or not a regular file (a FIFO would block): computed again
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    return record if record.get("id") == case_id else None
+
+
+def run_sweep(cases: list[Case], out: Path, options: SweepOptions = SweepOptions(),
+              progress: Callable[[int, int], None] | None = None, force: bool = False) -> SweepOutcome:
+    """Run every case not stored yet in ``out/cases`` and write the table and plots."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    store = out / "cases"
+    # The sweep's own files are replaced on every run (it resumes); a user's
+    # file of their name is not. Opened first: an unwritable folder is
+    # answered before any case runs.
+    with OutputSet(out, SWEEP_FILES, force=True) as outputs:
+        store.mkdir(parents=True, exist_ok=True)
+        for stale in store.glob(".*.tmp-*"):  # left by a sweep killed while writing
+            stale.unlink()
+        if force:
+            for old in store.glob("*.json"):
+                old.unlink()
+        records = {c.id: r for c in cases if (r := _load_record(store / f"{c.id}.json", c.id)) is not None}
+        reused = len(records)
+        units = plan_units(cases, options.share)
+        try:
+            _run_cases(cases, units, records, store, options, progress)
+        except interrupt.Interrupted as exc:
+            exc.outcome = f"{len(records)} of {len(cases)} cases kept in {store}/; run again to resume"
+            raise
+        table = sweep_table(cases, records)
+        render_sweep_outputs(outputs.scratch, cases, table, units, reused, time.perf_counter() - t0)
+        written = outputs.commit()
+    failed = int((table["status"] != "ok").sum())
+    warnings = tuple(dict.fromkeys(w for c in cases for w in records[c.id].get("warnings", [])))
+    return SweepOutcome(table, tuple(cases), len(units), reused, len(cases) - reused, failed,
+                        time.perf_counter() - t0, tuple(written), warnings)
+
+
+def _run_cases(cases: list[Case], units: list[Unit], records: dict[str, dict], store: Path,
+               options: SweepOptions, progress: Callable[[int, int], None] | None) -> None:
+    """Run the cases not in ``records``; each finished case is stored at once
+    (one atomic file), so an interrupted sweep keeps it."""
+    payloads = []
+    for unit in units:
+        todo = [c for c in unit.cases if c.id not in records]
+        if todo:
+            payloads.append(_payload(unit, todo))
+    done = len(records)
+    if progress:
+        progress(done, len(cases))
+    if not payloads:
+        return
+    if options.executor == "dask" or options.scheduler:
+        stream = _dask(payloads, options.workers, options.scheduler)
+    elif options.executor == "local":
+        stream = _local(payloads, max(1, options.workers))
+    else:
+        raise ProblemError(f"--executor {options.executor!r}: expected local or dask")
+    try:
+        for batch in stream:
+            with interrupt.deferred():  # a case record is stored whole, with its count
+                for record in batch:
+                    atomic_write_text(store / f"{record['id']}.json", json.dumps(record, indent=1) + "\n")
+                    records[record["id"]] = record
+                    done += 1
+            if progress:
+                progress(done, len(cases))
+    finally:
+        stream.close()
+
+
+def _param_columns(cases: list[Case]) -> dict[str, str]:
+    keys = list(dict.fromkeys(k for c in cases for k in c.params))
+    names = {}
+    for k in keys:
+        name = "subject" if k == "subject" else k.rsplit(".", 1)[-1]
+        names[k] = k.replace(".", "_") if name in names.values() else name
+    return names
+
+
+def sweep_table(cases: list[Case], records: dict[str, dict]) -> pd.DataFrame:
+    """One row per case, in plan order: its parameters, status and results."""
+    names = _param_columns(cases)
+    rows = []
+    for c in cases:
+        r = records[c.id]
+        row: dict[str, Any] = {"case": c.id}
+        for k, v in c.params.items():
+            if k == "constraints.joint_range_deg":
+                row["joint_lo_deg"], row["joint_hi_deg"] = float(v[0]), float(v[1])
+            else:
+                row[names[k]] = v
+        row["mode"] = c.raw["search"]["mode"]
+        row["status"], row["reason"] = r["status"], r["reason"]
+        row.update(r["row"])
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    for column, dtype in (("n_joints", "Int64"), ("max_joints", "Int64"), ("buildable", "boolean")):
+        if column in table:
+            table[column] = table[column].astype(dtype)
+    ordered = [c for c in table.columns if not c.startswith(("rms_mm_at_", "joints_at_"))]
+    at = sorted((c for c in table.columns if c.startswith(("rms_mm_at_", "joints_at_"))),
+                key=lambda c: (int(c.rsplit("_", 1)[-1]), c.startswith("joints")))
+    return table[ordered + at]
+
+
+#: The sweep's files beside its cases/ folder.
+SWEEP_FILES = ("sweep.csv", "sweep.parquet", "sweep.json", "error_vs_joints.png", "pareto.png", "heatmap.png")
+
+
+def render_sweep_outputs(folder: Path, cases: list[Case], table: pd.DataFrame, units: list[Unit], reused: int,
+                         elapsed_s: float) -> None:
+    """sweep.csv (and sweep.parquet with pyarrow), sweep.json and the plots, into ``folder``."""
+    from spinedesign.sweep import plots as sweep_plots
+
+    (folder / "sweep.csv").write_text(table.to_csv(index=False), encoding="utf-8")
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        table.to_parquet(folder / "sweep.parquet", index=False)
+    axes = list(dict.fromkeys(k for c in cases for k in c.params))
+    sweep_plots.write_plots(folder, table, axes)
+    summary = {"spinedesign": __version__, "cases": len(cases), "units": len(units),
+               "reused": reused, "computed": len(cases) - reused,
+               "status": {k: int(v) for k, v in table["status"].value_counts().items()},
+               "axes": axes, "case_ids": [c.id for c in cases], "elapsed_s": round(elapsed_s, 3),
+               "shared_work": "cases differing only in max_joints, tolerance, hardware (and, in paper mode, "
+                              "min_link) share one search"}
+    (folder / "sweep.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
