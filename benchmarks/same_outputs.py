@@ -124,10 +124,13 @@ def differences(a: Path, b: Path) -> list[str]:
 
 
 def main() -> int:
+    global OUT
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ref", default=BASELINE, help="the version to compare with (a git revision)")
     parser.add_argument("--quick", action="store_true", help="the bundled study with --max-joints 3")
+    parser.add_argument("--work", type=Path, default=OUT, help=f"scratch folder (default {OUT})")
     args = parser.parse_args()
+    OUT = args.work.resolve()
     shutil.rmtree(OUT, ignore_errors=True)
     OUT.mkdir(parents=True)
     ref_src = unpack(args.ref, OUT / "ref")
