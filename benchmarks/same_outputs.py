@@ -41,7 +41,10 @@ PLANTED = """
 import sys
 from pathlib import Path
 from spinedesign.synthetic.planted import planted_chain
-from spinedesign.recordings.readers import write_trc
+try:
+    from spinedesign.recordings.readers import write_trc
+except ImportError:  # the layout before issue 12
+    from spinedesign.io import write_trc
 pl = planted_chain(9, (0, 3, 6), noise_m=0.001, duration_s=2.0, range_deg=(-3.0, 17.0), seed=3)
 for motion, trial in zip(pl.motions, pl.trials(up_axis="+y", yaw_deg=150.0, lateral_m=0.2)):
     write_trc(Path(sys.argv[1]) / f"planted_{motion}.trc", trial)
