@@ -34,7 +34,7 @@ import numpy as np
 from spinedesign.kinematics.chain import Structure
 from spinedesign.modes.design.fit import DesignOptions, fit_design
 from spinedesign.modes.design.search import DesignSearchOptions, search_designs
-from spinedesign.kinematics.angles import FitData
+from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import planted_chain
 
 OUT = Path(__file__).resolve().parent / "out"

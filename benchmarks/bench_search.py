@@ -151,7 +151,9 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
     from spinedesign.kinematics import _kernels
     from spinedesign.kinematics.chain import Chain, Structure
     from spinedesign.kinematics.angles import fit_chains
-    from spinedesign.modes.paper.search import Group, SearchOptions, search_structures
+    from spinedesign.study.settings import Constraints
+    from spinedesign.modes.paper.search import SearchOptions, search_structures
+    from spinedesign.study.fitdata import Group
 
     t0 = time.perf_counter()
     tiny = data.subset(np.arange(min(20, data.n_frames)))
@@ -160,8 +162,7 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
     fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     search_structures([Group("S1", tiny, reference)], names,
-                      SearchOptions(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo,
-                                    joint_hi_rad=hi, verify_best=False))
+                      SearchOptions(Constraints(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi), verify_best=False))
     search_s = time.perf_counter() - t0
     # Latency of one small parallel kernel call, warm: on an idle machine well
     # under a millisecond; far more means the numba threads wait for a CPU.
@@ -184,9 +185,11 @@ def warm_up(data, reference, names, subjects, lo, hi) -> dict:
 
 
 def run_ours(data, reference, names, subjects, lo, hi, verify: bool, repeat: int) -> tuple[dict, object]:
-    from spinedesign.modes.paper.search import Group, SearchOptions, search_structures
+    from spinedesign.modes.paper.search import SearchOptions, search_structures
+    from spinedesign.study.settings import Constraints
+    from spinedesign.study.fitdata import Group
 
-    opts = SearchOptions(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi,
+    opts = SearchOptions(Constraints(max_joints=len(reference) - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi),
                          verify_best=verify)
     walls, cpus = [], []
     result = None
@@ -315,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     from spinedesign.kinematics.chain import Chain, Structure
-    from spinedesign.kinematics.angles import FitData
+    from spinedesign.study.fitdata import FitData
     from spinedesign.synthetic.planted import planted_chain
     import spinedesign.modes.paper.search  # noqa: F401 - import time belongs here
 

@@ -53,7 +53,8 @@ def _baseline(cases, work: Path, mode: str) -> float:
         p = c.params
         spec = api.build_problem([], api.Overrides(
             mode=mode, max_joints=p["constraints.max_joints"], min_link_mm=p["constraints.min_link_mm"],
-            joint_range_deg=tuple(p["constraints.joint_range_deg"]) if "constraints.joint_range_deg" in p else None))
+            joint_range=(",".join(f"{v:g}" for v in p["constraints.joint_range_deg"])
+                         if "constraints.joint_range_deg" in p else None)))
         try:
             api.optimize(spec, work / f"optimize-{c.id}", allow_shortfall=True)
         except InfeasibleError:

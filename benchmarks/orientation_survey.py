@@ -31,7 +31,7 @@ from spinedesign.errors import SpineDesignError
 from spinedesign.recordings.readers import read_trial
 from spinedesign.study.markers import parse_markers, spine_positions
 from spinedesign.study.plane import PlaneOptions, Recording
-from spinedesign.study.problem import orient_recordings
+from spinedesign.study.study import orient_recordings
 from spinedesign.recordings.trial import Trial
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"

@@ -42,8 +42,11 @@ def main(argv: list[str] | None = None) -> int:
     from pyinstrument import Profiler
 
     from spinedesign.kinematics.chain import Chain, Structure
-    from spinedesign.kinematics.angles import FitData, fit_chains
-    from spinedesign.modes.paper.search import Group, SearchOptions, search_structures
+    from spinedesign.kinematics.angles import fit_chains
+    from spinedesign.study.fitdata import FitData
+    from spinedesign.study.settings import Constraints
+    from spinedesign.modes.paper.search import SearchOptions, search_structures
+    from spinedesign.study.fitdata import Group
     from spinedesign.synthetic.planted import planted_chain
 
     lo, hi = float(np.deg2rad(-3.0)), float(np.deg2rad(17.0))
@@ -58,8 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                np.full(2, hi), multistart=True)
     warm_s = time.perf_counter() - t0
 
-    opts = SearchOptions(max_joints=n_markers - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi,
-                         verify_best=args.verify)
+    opts = SearchOptions(Constraints(max_joints=n_markers - 1, min_link_m=0.0, joint_lo_rad=lo, joint_hi_rad=hi), verify_best=args.verify)
     marks: list[tuple[int, float]] = []
     load0 = os.getloadavg()
     profiler = Profiler(interval=args.interval)

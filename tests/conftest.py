@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from spinedesign.kinematics.angles import FitData
+from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import PlantedData, planted_chain
 
 
@@ -47,3 +47,11 @@ def paper_made(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper") / "design"
     assert main(["optimize", "--mode", "paper", "--max-joints", "3", "--out", str(out)]) == 0
     return out
+
+
+def pytest_collection_modifyitems(items):
+    """Tests that use the bundled study's designs (built once per session, a
+    few seconds each) are slow, wherever they are written."""
+    for item in items:
+        if {"made", "paper_made"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

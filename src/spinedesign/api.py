@@ -1,35 +1,39 @@
-"""The library functions that the command line calls, one per command."""
+"""The front door: the library functions that the command line calls, one
+per command (``optimize``, ``export``, ``sweep``, ``inspect``, and the
+impression study's ``animate``, ``study`` and ``ratings``)."""
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
-from spinedesign.kinematics.chain import Structure
-from spinedesign.dimension.spine import Design, check_design, make_design, make_free_design
-from spinedesign.modes.design.fit import DesignOptions, fit_design
-from spinedesign.modes.design.search import DesignSearchOptions, DesignSearchResult, search_designs
-from spinedesign.errors import DataError, ProblemError, SizingError
-from spinedesign.outputs.exports import EXPORT_KINDS, export_names, render_exports
-from spinedesign.robot.sizing import Catalog, Sizing, load_catalog, size_robot
-from spinedesign.kinematics.angles import SolverOptions
-from spinedesign.recordings.readers import check_units, read_trial, summarize
-from spinedesign.study.markers import parse_markers, spine_length, spine_positions
+from spinedesign import pipeline
+from spinedesign.dimension.spine import SpineDesign
+from spinedesign.errors import ProblemError
 from spinedesign.files.names import file_stem
-from spinedesign.study.plane import PlaneOptions, Recording, axis_label, planarity
-from spinedesign.study.problem import (ProblemSpec, ReferenceSpec, Study, load_study, orient_recordings,
-                                       problem_from_dict, read_problem, resolve_base, rest_frames)
-from spinedesign.outputs.report import OUTPUT_FILES, design_dict, render_outputs
-from spinedesign.robot.description import RobotDesign, design_from_dict, load_design
-from spinedesign.modes.paper.search import SearchOptions, SearchResult, search_structures
 from spinedesign.files.transaction import OutputSet
+from spinedesign.impression.workflow import analyse_ratings, prepare_study, write_animations
+from spinedesign.modes import of as mode_of
+from spinedesign.modes.base import ModeResult
+from spinedesign.outputs.exports import EXPORT_KINDS, export_names, render_exports
+from spinedesign.outputs.report import OUTPUT_FILES, render_outputs
+from spinedesign.recordings.readers import check_units, read_trial, summarize
+from spinedesign.robot.description import RobotDesign, load_design
+from spinedesign.robot.sizing import Sizing, load_catalog
+from spinedesign.study.markers import parse_markers, spine_length, spine_positions
+from spinedesign.study.plane import PlaneOptions, Recording, axis_label, planarity
+from spinedesign.study.problem import ProblemSpec, ReferenceSpec, parse_joint_range, problem_from_dict, read_problem
+from spinedesign.study.study import Study, load_study, orient_recordings, resolve_base, rest_frames
+from spinedesign.sweep.run import AXIS_OPTIONS, Axis, SweepOptions, axes_from_table, parse_axis, plan_cases, run_sweep
 
 log = logging.getLogger(__name__)
+
+__all__ = ["Overrides", "SweepOptions", "analyse_ratings", "build_problem", "default_problem_path", "export",
+           "inspect", "optimize", "orientation_lines", "prepare_study", "sweep", "write_animations"]
 
 
 def default_problem_path() -> Path:
@@ -45,7 +49,7 @@ class Overrides:
     markers: str | None = None
     max_joints: int | None = None
     min_link_mm: float | None = None
-    joint_range_deg: tuple[float, float] | None = None
+    joint_range: str | None = None  # LO,HI
     reference: str | None = None
     rest_seconds: float | None = None
     up: str | None = None
@@ -76,7 +80,8 @@ def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
         raise ProblemError("give either one problem file (.toml) or recording files, not both")
     elif inputs:
         if overrides.markers is None:
-            raise ProblemError("--markers is required with recording files (bottom to top, e.g. 'SACR,T10,C7')")
+            raise ProblemError("problem.markers is required with recording files (bottom to top, e.g. "
+                               "'SACR,T10,C7')", settings=("problem.markers",))
         # Recording files are one person (subject S1); plane.per = "auto" gives
         # each trial its own plane only where the placements in the lab differ.
         per_file = bool(overrides.subject_per_file)
@@ -87,8 +92,8 @@ def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
         spec = read_problem(default_problem_path())
         raw = spec.model_dump()
     if overrides.subject_per_file and not (inputs and inputs[0].suffix.lower() != ".toml"):
-        raise ProblemError("--subject-per-file applies to recording files given on the command line; "
-                           "a problem file names each trial's subject")
+        raise ProblemError("inputs.subject_per_file applies to recording files given on the command line; "
+                           "a problem file names each trial's subject", settings=("inputs.subject_per_file",))
     raw, flags = _apply(raw, overrides)
     return problem_from_dict(raw, where="options", flags=flags)
 
@@ -108,13 +113,14 @@ def _apply(raw: dict, o: Overrides) -> tuple[dict, dict[str, str]]:
     if o.markers is not None:
         raw["markers"] = o.markers
         flags["markers"] = typed("--markers", o.markers)
-    if o.joint_range_deg is not None:
-        raw["constraints"]["joint_range_deg"] = tuple(o.joint_range_deg)
-        flags["constraints.joint_range_deg"] = typed("--joint-range", tuple(o.joint_range_deg))
+    if o.joint_range is not None:
+        raw["constraints"]["joint_range_deg"] = parse_joint_range(o.joint_range)
+        flags["constraints.joint_range_deg"] = typed("--joint-range", raw["constraints"]["joint_range_deg"])
     if o.reference is not None:
         kind, _, file = o.reference.partition(":")
         if kind not in ("mean", "rest", "static") or (kind == "static") != bool(file):
-            raise ProblemError(f"--reference {o.reference!r}: expected mean, rest or static:FILE")
+            raise ProblemError(f"reference.kind {o.reference!r}: expected mean, rest or static:FILE",
+                               settings=("reference.kind",))
         raw["reference"]["kind"] = kind
         flags["reference.kind"] = flags["reference.static_file"] = typed("--reference", o.reference)
         if file:
@@ -126,7 +132,8 @@ def _apply(raw: dict, o: Overrides) -> tuple[dict, dict[str, str]]:
     for section, key, flag, value, allowed in choices:
         if value is not None:
             if value not in allowed:
-                raise ProblemError(f"{flag} {value!r}: expected {', '.join(allowed[:-1])} or {allowed[-1]}")
+                raise ProblemError(f"{section}.{key} {value!r}: expected {', '.join(allowed[:-1])} or {allowed[-1]}",
+                                   settings=(f"{section}.{key}",))
             raw[section][key] = value.replace("-", "_")
             flags[f"{section}.{key}"] = typed(flag, value)
     copies = (("constraints", "max_joints", "--max-joints", o.max_joints),
@@ -172,56 +179,15 @@ def orientation_lines(study: Study) -> list[str]:
     return lines
 
 
-def search_options(study: Study, solver: SolverOptions | None = None) -> SearchOptions:
-    c = study.constraints
-    return SearchOptions(max_joints=c.max_joints, min_link_m=c.min_link_m, joint_lo_rad=c.joint_lo_rad,
-                         joint_hi_rad=c.joint_hi_rad, tolerance=study.spec.search.tolerance_pct / 100.0,
-                         solver=solver or SolverOptions())
-
-
 @dataclass(frozen=True)
 class OptimizeOutcome:
     study: Study
-    result: SearchResult
-    design: Design
+    result: ModeResult
+    design: SpineDesign
     out: Path
     written: tuple[Path, ...]
     sizing: Sizing | None = None
-
-
-def design_options(study: Study) -> DesignSearchOptions:
-    """The design-mode search settings of a study, SI units."""
-    c, s = study.constraints, study.spec.search
-    fit = DesignOptions(min_link_m=c.min_link_m, joint_lo_rad=c.joint_lo_rad, joint_hi_rad=c.joint_hi_rad,
-                        max_depth_m=c.max_depth_m, max_speed_rad_s=c.max_speed_rad_s, smooth_weight=s.smooth,
-                        shape_weight=s.shape_weight, objective=s.objective)
-    if s.objective == "worst_trial" and fit.backend == "ipopt":
-        raise ProblemError("--objective worst-trial cannot be combined with --smooth or --max-speed")
-    return DesignSearchOptions(max_joints=c.max_joints, design=fit, tolerance=s.tolerance_pct / 100.0,
-                               verify=s.verify)
-
-
-def speed_rate(study: Study) -> float | None:
-    """The sampling rate a joint-speed limit needs, or None without a limit
-    (Study.rate_hz refuses trials of different rates, so only ask it then)."""
-    return study.rate_hz if study.constraints.max_speed_rad_s is not None else None
-
-
-def parse_joints(text: str, names: tuple[str, ...]) -> Structure:
-    """``--joints A+B+C``: each name is the top marker of the link below a
-    joint (as ``design.json`` lists them), bottom to top."""
-    parts = [p.strip() for p in text.split("+")]
-    starts = []
-    for p in parts:
-        if p not in names:
-            raise ProblemError(f"--joints {text!r}: {p!r} is not a spine marker (markers: {', '.join(names)})")
-        k = names.index(p)
-        if k == len(names) - 1:
-            raise ProblemError(f"--joints {text!r}: {p!r} is the top marker; no link above it")
-        starts.append(k + 1)
-    if any(b <= a for a, b in zip(starts, starts[1:])):
-        raise ProblemError(f"--joints {text!r}: give each joint once, bottom to top")
-    return Structure(len(names), tuple(starts))
+    settled: dict[str, int] = field(default_factory=dict)  # structures per way of settling them ({}: all fitted)
 
 
 def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
@@ -232,108 +198,19 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     write every output, the manufacturing ones included (default
     ``results/<study>/``)."""
     out = Path(out) if out is not None else Path("results") / file_stem(spec.name)
-    catalog = study_catalog(spec)
+    catalog = pipeline.study_catalog(spec)
     # The output set is opened before the search: a folder that cannot be
     # written, or outputs that exist without --force, are answered at once.
     with OutputSet(out, OUTPUT_FILES + tuple(export_names(["all"])), force, replace_set=True) as outputs:
         study = load_study(spec)
-        result = search_study(study, progress)
-        design = dimension(study, result)
-        record, robot, sizing = finish(study, result, design, catalog, allow_shortfall)
+        result = pipeline.search_study(study, progress)
+        design = pipeline.dimension(study, result)
+        record, robot, sizing = pipeline.finish(study, result, design, catalog, allow_shortfall)
         render_outputs(outputs.scratch, study, result, design, record)
         render_exports(robot, sizing, ["all"], outputs.scratch)
         written = outputs.commit()
-    return OptimizeOutcome(study, result, design, out, tuple(written), sizing)
-
-
-def study_catalog(spec: ProblemSpec) -> Catalog:
-    """The parts catalogue a problem names (the shipped one by default)."""
-    return load_catalog(spec.resolve(spec.hardware.catalog) if spec.hardware.catalog else None)
-
-
-def search_study(study: Study, progress: Callable[[int, int], None] | None = None):
-    """Search the structures of a study in its mode (or fit the one given):
-    a DesignSearchResult (design mode) or a SearchResult (paper mode)."""
-    if study.spec.search.mode == "paper":
-        if study.spec.search.joints or study.spec.search.verify or study.spec.search.per_subject:
-            raise ProblemError("--joints, --verify and --per-subject need --mode design")
-        return search_structures(study.groups(), study.marker_names, search_options(study), progress)
-    options = design_options(study)
-    data, owner = study.pooled()
-    rate = speed_rate(study)
-    fixed = parse_joints(study.spec.search.joints, study.marker_names) if study.spec.search.joints else None
-    result = search_designs(data, owner, study.subjects, study.reference, study.marker_names, options, progress,
-                            structures=(fixed,) if fixed else None, rate_hz=rate)
-    if study.spec.search.per_subject and len(study.subjects) > 1:
-        result = with_subject_designs(result, study, options, rate)
-    return result
-
-
-def dimension(study: Study, result) -> Design:
-    """The chosen structure of a search as a dimensioned design."""
-    if isinstance(result, DesignSearchResult):
-        data, _ = study.pooled()
-        return make_free_design(result.chosen, study.marker_names, study.reference, design_options(study).design,
-                                speed_rate(study), data.trial_of_frame)
-    o = result.options
-    return make_design(result.chosen, study.marker_names, result.reference, (o.joint_lo_rad, o.joint_hi_rad),
-                       o.min_link_m)
-
-
-def finish(study: Study, result, design: Design, catalog: Catalog,
-           allow_shortfall: bool) -> tuple[dict, RobotDesign, Sizing]:
-    """Check a design against its constraints, make its design.json record,
-    read it back as the robot and size the robot's actuators."""
-    check_design(design)
-    check_plausible(study, design)
-    record = design_dict(study, result, design)
-    robot = design_from_dict(record, where="the fitted design")
-    return record, robot, sized(robot, catalog, allow_shortfall)
-
-
-#: A chosen design whose RMS marker error exceeds this fraction of the spine's
-#: length is not a fit of a spine but of wrong data; it is neither sized nor
-#: written. (Measured on the shared recordings: chains fit to 0.3-3 % of the
-#: spine in design mode; paper mode's rigid copies reach 5.6 % on Millard's
-#: stoop lifts, where the skin stretches; a fixed base under a moving pelvis
-#: gives 6-600 %.)
-MAX_RMS_FRACTION = 0.10
-
-
-def check_plausible(study: Study, design: Design) -> None:
-    """DataError when the chosen design's error is a large fraction of the
-    spine: the data, not the chain, are likely wrong."""
-    length = float(np.linalg.norm(np.diff(study.reference, axis=0), axis=1).sum())
-    if design.rms_m > MAX_RMS_FRACTION * length:
-        base = study.base
-        raise DataError(
-            f"{study.name}: the best fit leaves {design.rms_m * 1000:.1f} mm RMS, "
-            f"{design.rms_m / length:.0%} of the {length * 1000:.0f} mm spine (at most "
-            f"{MAX_RMS_FRACTION:.0%} is plausible); check the base (now {base.kind}; the bottom marker travels "
-            f"{base.travel_m * 1000:.0f} mm), the plane (per {', '.join(sorted(set(study.plane_per.values())))}), "
-            "the units, and that the markers run bottom to top along the back")
-
-
-def sized(robot: RobotDesign, catalog: Catalog, allow_shortfall: bool) -> Sizing:
-    """Size the robot's actuators; SizingError on a shortfall unless allowed
-    (then the outputs carry the flags)."""
-    sizing = size_robot(robot, catalog)
-    if not sizing.ok and not allow_shortfall:
-        more = f" (and {len(sizing.shortfalls) - 1} more)" if len(sizing.shortfalls) > 1 else ""
-        raise SizingError(f"{sizing.shortfalls[0]}{more}; use a --catalog with stronger parts, lighten the "
-                          "payload, or --allow-shortfall to write the outputs flagged")
-    return sizing
-
-
-def with_subject_designs(result: DesignSearchResult, study: Study, options: DesignSearchOptions,
-                         rate: float | None) -> DesignSearchResult:
-    """The chosen structure fitted to each subject alone (per-subject designs)."""
-    from dataclasses import replace as _replace
-
-    fits = {}
-    for g in study.groups():
-        fits[g.name] = fit_design(result.chosen.structure, g.data, g.reference, options.design, rate_hz=rate)
-    return _replace(result, per_subject=fits)
+    return OptimizeOutcome(study, result, design, out, tuple(written), sizing,
+                           mode_of(spec.search.mode).settled(result))
 
 
 def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjects: str = "all",
@@ -342,22 +219,19 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
     """Plan every case of a sweep (the problem's ``[sweep]`` table, then the
     axes given here, which win on the same key) and run the ones not stored
     yet (default folder ``results/<study>-sweep/``)."""
-    from spinedesign.sweep.run import (AXIS_OPTIONS, Axis, SweepOptions, axes_from_table, parse_axis, plan_cases,
-                                       run_sweep)
-
     spec = build_problem(inputs, overrides)
     chosen = {a.key: a for a in axes_from_table(spec.sweep, "problem")}
     for key, text in axes.items():
         if text is not None:
             chosen[key] = parse_axis(key, text, AXIS_OPTIONS[key])
     if subjects not in ("all", "each"):
-        raise ProblemError(f"--subjects {subjects!r}: expected each or all")
+        raise ProblemError(f"sweep.subjects {subjects!r}: expected each or all", settings=("sweep.subjects",))
     if subjects == "each":
         chosen["subject"] = Axis("subject", tuple(dict.fromkeys(t.subject for t in spec.trials)))
     if spec.search.per_subject:
-        raise ProblemError("sweep: --per-subject is not swept; use --subjects each")
-    if spec.search.mode == "paper" and (spec.search.joints or spec.search.verify):
-        raise ProblemError("--joints and --verify need --mode design")
+        raise ProblemError("sweep: search.per_subject is not swept; use sweep.subjects each",
+                           settings=("search.per_subject", "sweep.subjects"))
+    mode_of(spec.search.mode).check(spec)
     cases = plan_cases(spec, list(chosen.values()))
     out = Path(out) if out is not None else Path("results") / file_stem(f"{spec.name}-sweep")
     return run_sweep(cases, out, options or SweepOptions(), progress, force)
@@ -381,7 +255,7 @@ def export(kind: str, design_path: Path, out: Path | None = None, force: bool = 
     out = Path(out) if out is not None else Path(design_path).parent
     with OutputSet(out, export_names([kind]), force) as outputs:
         cat = load_catalog(catalog if catalog is not None else robot.hardware.catalog)
-        sizing = sized(robot, cat, allow_shortfall)
+        sizing = pipeline.sized(robot, cat, allow_shortfall)
         render_exports(robot, sizing, [kind], outputs.scratch)
         written = outputs.commit()
     return ExportOutcome(robot, sizing, out, tuple(written))
@@ -396,7 +270,7 @@ def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", for
         try:
             check_units(units)
         except ValueError as exc:
-            raise ProblemError(f"--units {units!r}: {exc}") from None
+            raise ProblemError(f"inspect.units {units!r}: {exc}", settings=("inspect.units",)) from None
     trials = [read_trial(p, fmt=fmt, units=units) for p in paths]
     out = [summarize(t) for t in trials]
     if markers is None:

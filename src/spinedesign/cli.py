@@ -46,15 +46,56 @@ def _setup_logging(verbose: bool) -> None:
     root.propagate = False
 
 
-def _joint_range(text: str | None) -> tuple[float, float] | None:
-    if text is None:
-        return None
-    parts = text.replace(" ", "").split(",")
-    try:
-        lo, hi = (float(p) for p in parts)
-    except ValueError:
-        raise SpineDesignError(f"--joint-range {text!r}: expected LO,HI in degrees, e.g. --joint-range=-3,17") from None
-    return lo, hi
+#: The setting names that library messages use (see :mod:`spinedesign.errors`)
+#: and the option that sets each here. A problem key is named by its dotted
+#: key; an option that is no problem key by ``<group>.<option>``, the group
+#: being the command that has it (``sweep.executor``) or, for an option of
+#: several commands, what it is about (``output.force``, ``sizing.*``,
+#: ``inputs.*``; ``problem.markers`` is the problem's top-level ``markers``).
+FLAGS: dict[str, str] = {
+    # problem keys
+    "problem.markers": "--markers",
+    "trials.units": "--units",
+    "plane.up": "--up",
+    "plane.forward": "--forward",
+    "plane.base": "--base",
+    "plane.per": "--plane-per",
+    "reference.kind": "--reference",
+    "reference.rest_seconds": "--rest-seconds",
+    "constraints.max_joints": "--max-joints",
+    "constraints.min_link_mm": "--min-link",
+    "constraints.joint_range_deg": "--joint-range",
+    "constraints.max_depth_mm": "--max-depth",
+    "constraints.max_speed_deg_s": "--max-speed",
+    "search.mode": "--mode",
+    "search.tolerance_pct": "--tolerance",
+    "search.objective": "--objective",
+    "search.smooth": "--smooth",
+    "search.joints": "--joints",
+    "search.verify": "--verify",
+    "search.per_subject": "--per-subject",
+    "hardware.catalog": "--catalog",
+    # options of several commands
+    "inputs.subject_per_file": "--subject-per-file",
+    "output.force": "--force",
+    "sizing.allow_shortfall": "--allow-shortfall",
+    # options of one command
+    "inspect.units": "--units",
+    "sweep.subjects": "--subjects",
+    "sweep.executor": "--executor",
+    "sweep.scheduler": "--scheduler",
+    "animate.trial": "--trial",
+    "animate.mp4": "--mp4",
+    "study.trial": "--trial",
+    "study.raters": "--raters",
+    "ratings.allow_missing": "--allow-missing",
+}
+
+
+def flagged(exc: SpineDesignError) -> str:
+    """A library error's message as the command line says it: each setting
+    the error names, by its flag (:data:`FLAGS`; see :meth:`SpineDesignError.shown`)."""
+    return exc.shown(FLAGS)
 
 
 @app.command()
@@ -111,7 +152,7 @@ def optimize(
     design, its spec sheet, BOM, robot models and trajectories."""
     _setup_logging(verbose)
     overrides = api.Overrides(markers=markers, max_joints=max_joints, min_link_mm=min_link,
-                              joint_range_deg=_joint_range(joint_range), reference=reference,
+                              joint_range=joint_range, reference=reference,
                               rest_seconds=rest_seconds, up=up, forward=forward, base=base, plane_per=plane_per,
                               units=units, subject_per_file=subject_per_file or None, tolerance_pct=tolerance,
                               mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
@@ -156,11 +197,7 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
     r, d = o.result, o.design
     n_frames = sum(t.xy.shape[0] for t in o.study.trials)
     mode = o.study.spec.search.mode
-    settled = ""
-    if mode == "design":
-        counts = {k: sum(s.status == k for s in r.scores) for k in ("fitted", "bounded out", "screened out",
-                                                                    "infeasible")}
-        settled = " (" + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ")"
+    settled = " (" + ", ".join(f"{v} {k}" for k, v in o.settled.items() if v) + ")" if o.settled else ""
     out_console.print(f"[bold]{esc(o.study.name)}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
                       f"{len(o.study.marker_names)} markers; {len(r.scores)} structures{settled} "
                       f"in {r.elapsed_s:.2f} s")
@@ -292,8 +329,6 @@ def sweep(
     force: bool = typer.Option(False, "--force", help="Forget the stored cases and compute every case again."),
 ) -> None:
     """Run optimize over a grid of constraints, in parallel and resumably."""
-    from spinedesign.sweep.run import SweepOptions
-
     _setup_logging(False)
     overrides = api.Overrides(markers=markers, reference=reference, up=up, forward=forward, base=base,
                               plane_per=plane_per, units=units, subject_per_file=subject_per_file or None,
@@ -302,7 +337,7 @@ def sweep(
     axes = {"constraints.max_joints": max_joints, "constraints.min_link_mm": min_link,
             "constraints.joint_range_deg": joint_range, "constraints.max_depth_mm": max_depth,
             "search.tolerance_pct": tolerance}
-    options = SweepOptions(executor=executor, scheduler=scheduler, share=share,
+    options = api.SweepOptions(executor=executor, scheduler=scheduler, share=share, names=FLAGS,
                            **({"workers": workers} if workers else {}))
     bar = _LazyBar("cases", eta=True)
     try:
@@ -332,10 +367,8 @@ def animate(
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
 ) -> None:
     """Line animations of measured vs robot motion (Fig. 9) and stroboscopes (Fig. 12)."""
-    from spinedesign.impression import workflow as media
-
     _setup_logging(False)
-    written = media.write_animations(design, out, list(trial or []), fps, force, mp4)
+    written = api.write_animations(design, out, list(trial or []), fps, force, mp4)
     out_console.print(f"wrote {len(written)} files to {written[0].parent}/", markup=False)
 
 
@@ -352,10 +385,8 @@ def study(
 ) -> None:
     """Prepare an impression study: blinded stimuli of the original motion and
     the best model per joint count, a rating sheet (7 SD pairs, 1-7) and its key."""
-    from spinedesign.impression import workflow as media
-
     _setup_logging(False)
-    written = media.prepare_study(design, out, seed, raters, list(trial or []), fps, force)
+    written = api.prepare_study(design, out, seed, raters, list(trial or []), fps, force)
     n = len(list((written[0]).glob("*.gif")))
     out_console.print(f"wrote {n} stimuli, the rating sheet and its key (keep key.csv from the raters) "
                       f"to {written[0].parent}/", markup=False)
@@ -371,11 +402,9 @@ def ratings(
 ) -> None:
     """Analyse filled rating sheets: box plots (Fig. 10), Friedman and
     Holm-corrected pairwise Wilcoxon tests with effect sizes."""
-    from spinedesign.impression import workflow as media
-
     _setup_logging(False)
     first = Path(sheets[0])
-    analysis, written = media.analyse_ratings(list(sheets), key or first.parent / "key.csv",
+    analysis, written = api.analyse_ratings(list(sheets), key or first.parent / "key.csv",
                                               out or first.parent, force, allow_missing)
     table = Table(title="Friedman test per scale", title_justify="left")
     for col in ("scale", "n_blocks", "chi2", "p", "kendall_w"):
@@ -407,7 +436,7 @@ def _run(argv: list[str] | None) -> int:
     try:
         app(args=argv, standalone_mode=False)
     except SpineDesignError as exc:
-        _error(str(exc))
+        _error(flagged(exc))
         return 2
     except (typer.Abort, KeyboardInterrupt):  # a SIGINT that arrived before the handlers
         raise interrupt.Interrupted(signal.SIGINT) from None

@@ -2,7 +2,7 @@
 
 The prototype of the paper (Sec. IV) is modular: a joint assembly at every
 joint and rigid links between them whose length is the distance between
-successive joints. A :class:`Design` holds the joint centres and ranges, the
+successive joints. A :class:`SpineDesign` holds the joint centres and ranges, the
 link table and the fit's errors; :func:`check_design` verifies it against the
 constraints before anything is written.
 """
@@ -15,8 +15,6 @@ from typing import Any
 import numpy as np
 
 from spinedesign.errors import SolverError
-from spinedesign.kinematics.chain import Chain
-from spinedesign.modes.paper.search import StructureScore
 
 
 @dataclass(frozen=True)
@@ -43,7 +41,7 @@ class Link:
 
 
 @dataclass(frozen=True)
-class Design:
+class SpineDesign:
     """A robot spine design with the error of its fit."""
 
     label: str
@@ -53,39 +51,31 @@ class Design:
     mse_m2: float
     max_m: float
     min_link_m: float
-    score: Any  # StructureScore (paper mode) or DesignScore (design mode)
+    score: Any  # the mode's score of the chosen structure (it has .fit and .label)
     checks: tuple[str, ...] = ()  # mode-specific constraint violations found when it was made
 
 
-def make_design(score: StructureScore, names: tuple[str, ...], reference: np.ndarray,
-                allowed_rad: tuple[float, float], min_link_m: float) -> Design:
-    """Dimension the chosen structure on the robot's reference posture
-    ``reference`` (M, 2, base frame; the mean of the subjects'). Joint centres
-    are reported relative to the base marker; the range each joint needs
-    covers every subject's fit."""
-    chain = Chain.paper(score.structure, reference)
-    origin = reference[0]
-    sites = chain.structure.sites
-    q = np.concatenate([part.q for part in score.fit.parts])
-    joints = tuple(
-        Joint(names[k], k, chain.centres[a] - origin,
-              (float(np.nanmin(q[:, a])), float(np.nanmax(q[:, a]))), allowed_rad)
-        for a, k in enumerate(sites))
-    bounds = [0] + list(chain.structure.starts) + [len(names)]
+def links_of(names: tuple[str, ...], starts: tuple[int, ...], joint_labels: tuple[str, ...],
+             centres: np.ndarray, base_point: np.ndarray, top_point: np.ndarray) -> tuple[Link, ...]:
+    """The link table: the base link from the base marker (``base_point``)
+    to the first joint, a link between each pair of joints, and the top link
+    to the top marker (``top_point``); each carries the markers of its
+    group (``starts``: the first marker of each link above a joint).
+    ``joint_labels`` name the joints as the table's ends; points are metres."""
+    n = len(starts)
+    bounds = [0] + list(starts) + [len(names)]
     links = []
-    for a in range(len(sites) + 1):
-        start = names[0] if a == 0 else names[sites[a - 1]]
-        end = names[sites[a]] if a < len(sites) else names[-1]
-        p0 = reference[0] if a == 0 else chain.centres[a - 1]
-        p1 = chain.centres[a] if a < len(sites) else reference[-1]
-        carried = tuple(names[bounds[a]:bounds[a + 1]])
-        kind = "base" if a == 0 else ("top" if a == len(sites) else "link")
-        links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), carried))
-    fit = score.fit
-    return Design(score.label, joints, tuple(links), fit.rms_m, fit.mse_m2, fit.max_m, min_link_m, score)
+    for a in range(n + 1):
+        start = names[0] if a == 0 else joint_labels[a - 1]
+        end = joint_labels[a] if a < n else names[-1]
+        p0 = base_point if a == 0 else centres[a - 1]
+        p1 = centres[a] if a < n else top_point
+        kind = "base" if a == 0 else ("top" if a == n else "link")
+        links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), tuple(names[bounds[a]:bounds[a + 1]])))
+    return tuple(links)
 
 
-def violations(design: Design, tol_rad: float = 1e-9, tol_m: float = 1e-9) -> list[str]:
+def violations(design: SpineDesign, tol_rad: float = 1e-9, tol_m: float = 1e-9) -> list[str]:
     """Every way the design breaks its constraints (empty when it is valid)."""
     out = []
     for j in design.joints:
@@ -106,49 +96,9 @@ def violations(design: Design, tol_rad: float = 1e-9, tol_m: float = 1e-9) -> li
     return out
 
 
-def check_design(design: Design) -> None:
+def check_design(design: SpineDesign) -> None:
     """Raise SolverError if the design breaks a constraint: that is a bug, and
     nothing may be written."""
     bad = violations(design)
     if bad:
         raise SolverError("design violates its constraints: " + "; ".join(bad))
-
-
-def make_free_design(score, names: tuple[str, ...], rest: np.ndarray, options, rate_hz: float | None = None,
-                     trial_of_frame: np.ndarray | None = None) -> Design:
-    """Dimension a design-mode structure (a :class:`~spinedesign.modes.design.search.DesignScore`).
-
-    Joint centres are the fitted ones in the rest posture, relative to the
-    base marker; links run centre to centre (the base from the base marker,
-    the top link to the top marker's fitted place). The band, min-link and
-    speed constraints are checked here against the fitted values.
-    """
-    from spinedesign.modes.design.fit import design_violations_of_centres, joint_speeds
-
-    fit = score.fit
-    chain = fit.chain
-    structure = chain.structure
-    origin = rest[0]
-    q = fit.q
-    allowed = (options.joint_lo_rad, options.joint_hi_rad)
-    joints = tuple(Joint(names[g - 1], g - 1, chain.centres[a] - origin,
-                         (float(np.min(q[:, a])), float(np.max(q[:, a]))), allowed)
-                   for a, g in enumerate(structure.starts))
-    bounds = [0] + list(structure.starts) + [len(names)]
-    links = []
-    n = structure.n_joints
-    for a in range(n + 1):
-        start = names[0] if a == 0 else f"J{a}"
-        end = f"J{a + 1}" if a < n else names[-1]
-        p0 = rest[0] if a == 0 else chain.centres[a - 1]
-        p1 = chain.centres[a] if a < n else chain.shape[-1]
-        kind = "base" if a == 0 else ("top" if a == n else "link")
-        links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), tuple(names[bounds[a]:bounds[a + 1]])))
-    checks = list(design_violations_of_centres(structure, rest, options, chain.centres))
-    if options.max_speed_rad_s is not None and rate_hz is not None and trial_of_frame is not None:
-        speed = joint_speeds(q, trial_of_frame, rate_hz)
-        if speed.size and speed.max() > options.max_speed_rad_s * (1 + 1e-6) + 1e-9:
-            checks.append(f"joint speed {np.rad2deg(speed.max()):.2f} deg/s exceeds "
-                          f"{np.rad2deg(options.max_speed_rad_s):g} deg/s")
-    return Design(score.label, joints, tuple(links), fit.rms_m, fit.mse_m2, fit.max_m, options.min_link_m, score,
-                  tuple(checks))

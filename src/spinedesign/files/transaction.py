@@ -382,7 +382,8 @@ class OutputSet:
             if path.is_dir() and not path.is_symlink():
                 ours = [f"{name}/{r}" for r in _files_under(path) if self._is_owned(f"{name}/{r}", owned)]
                 if ours and not self.force:
-                    raise OutputError(f"{self.shown / ours[0]}: exists; use --force to overwrite")
+                    raise OutputError(f"{self.shown / ours[0]}: exists; use output.force to overwrite",
+                                      settings=("output.force",))
             elif path.exists() or path.is_symlink():
                 self._check_clash(name, owned)
 
@@ -397,7 +398,7 @@ class OutputSet:
         if not self._is_owned(rel, owned):
             raise OutputError(f"{self.shown / rel}: exists and was not written by spinedesign; move it away")
         if not self.force:
-            raise OutputError(f"{self.shown / rel}: exists; use --force to overwrite")
+            raise OutputError(f"{self.shown / rel}: exists; use output.force to overwrite", settings=("output.force",))
 
     # -- committing -----------------------------------------------------------
     def commit(self) -> list[Path]:

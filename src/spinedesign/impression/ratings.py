@@ -70,12 +70,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from matplotlib.figure import Figure
 
 from spinedesign.files.atomic import atomic_write_bytes, atomic_write_text
 from spinedesign.files.transaction import OutputSet
-from spinedesign.errors import DataError
-from spinedesign.recordings.readers import check_regular_file, excerpt, read_bounded
+from spinedesign.errors import DataError, one_line
+from spinedesign.files.reading import check_regular_file, excerpt, read_bounded
 from spinedesign.files.names import markdown_text
 
 __all__ = [
@@ -146,14 +146,9 @@ _INT_RE = re.compile(r"[+-]?\d+(?:\.0*)?")
 # --------------------------------------------------------------------------
 
 
-def _one_line(text: object) -> str:
-    """Collapse any text to one line."""
-    return " ".join(str(text).split())
-
-
 def _show(value: str) -> str:
     """A cell value for an error message: one line, then quoted and shortened by :func:`.io.excerpt`."""
-    return excerpt(_one_line(value))
+    return excerpt(one_line(value))
 
 
 def _check_names(names: Sequence[str], what: str) -> list[str]:
@@ -354,7 +349,7 @@ def _read_csv_rows(path: Path, what: str) -> tuple[list[str], list[tuple[int, li
             records.append((previous + 1, [c.strip() for c in record]))
             previous = reader.line_num
     except csv.Error as exc:
-        raise DataError(_one_line(f"{path} line {reader.line_num}: malformed CSV ({exc})")) from None
+        raise DataError(one_line(f"{path} line {reader.line_num}: malformed CSV ({exc})")) from None
     if not records:
         raise DataError(f"{path}: empty file (no header line)")
     return records[0][1], records[1:], "line"
@@ -369,7 +364,7 @@ def _read_xlsx_rows(path: Path) -> tuple[list[str], list[tuple[int, list[str]]],
     try:
         book = openpyxl.load_workbook(path, read_only=True, data_only=True)
     except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, InvalidFileException) as exc:
-        raise DataError(_one_line(f"{path}: not a readable .xlsx workbook ({exc})")) from None
+        raise DataError(one_line(f"{path}: not a readable .xlsx workbook ({exc})")) from None
     try:
         if not book.worksheets:
             raise DataError(f"{path}: the workbook has no worksheet")
@@ -413,7 +408,7 @@ def _read_table(path: Path, required: Sequence[str], what: str) -> _Table:
     for name in required:
         if name not in seen:
             shown = ", ".join(h for h in header if h) or "nothing"
-            raise DataError(_one_line(f"{path} {unit} 1: missing column {name} (the header has: "
+            raise DataError(one_line(f"{path} {unit} 1: missing column {name} (the header has: "
                                       f"{excerpt(shown) if shown != 'nothing' else shown})"))
     kept = []
     width = len(header)
@@ -422,7 +417,7 @@ def _read_table(path: Path, required: Sequence[str], what: str) -> _Table:
             continue  # blank line, or a spreadsheet's empty trailing row
         extra = [c for c in cells[width:] if c]
         if extra:
-            raise DataError(_one_line(
+            raise DataError(one_line(
                 f"{path} {unit} {number}: {len(cells)} cells but the header has {width} columns "
                 f"(extra value {_show(extra[0])})"))
         kept.append((number, cells + [""] * (width - len(cells))))
@@ -431,7 +426,7 @@ def _read_table(path: Path, required: Sequence[str], what: str) -> _Table:
 
 def _parse_score(table: _Table, number: int, column: str, text: str) -> int:
     if not _INT_RE.fullmatch(text):
-        raise DataError(_one_line(
+        raise DataError(one_line(
             f"{table.where(number, column)}: {_show(text)} is not a whole number {SCORE_MIN}..{SCORE_MAX}"))
     value = int(float(text))
     if not SCORE_MIN <= value <= SCORE_MAX:
@@ -455,11 +450,11 @@ def _read_key(key_path: Path) -> tuple[dict[str, tuple[str, str]], list[str], li
                 raise DataError(f"{table.where(number, name)}: blank {name}")
         stim, model, motion = values["stimulus"], values["model"], values["motion"]
         if stim in key:
-            raise DataError(_one_line(
+            raise DataError(one_line(
                 f"{table.where(number, 'stimulus')}: stimulus {_show(stim)} already listed on "
                 f"{table.unit} {line_of[stim]}"))
         if (model, motion) in pair_line:
-            raise DataError(_one_line(
+            raise DataError(one_line(
                 f"{table.where(number, 'model')}: model {_show(model)} with motion {_show(motion)} "
                 f"already listed on {table.unit} {pair_line[(model, motion)]}"))
         key[stim] = (model, motion)
@@ -515,11 +510,11 @@ def read_ratings(
             if not stim:
                 raise DataError(f"{table.where(number, 'stimulus')}: blank stimulus id")
             if stim not in key:
-                raise DataError(_one_line(
+                raise DataError(one_line(
                     f"{table.where(number, 'stimulus')}: stimulus {_show(stim)} is not in the key {key_path}"))
             here = table.where(number)
             if (rater, stim) in first_seen:
-                raise DataError(_one_line(
+                raise DataError(one_line(
                     f"{table.where(number, 'rater/stimulus')}: rater {_show(rater)} rated stimulus "
                     f"{_show(stim)} twice (also {first_seen[(rater, stim)]})"))
             first_seen[(rater, stim)] = here
@@ -532,7 +527,8 @@ def read_ratings(
                         continue
                     raise DataError(
                         f"{table.where(number, scale)}: blank score (fill in {SCORE_MIN}..{SCORE_MAX}, "
-                        f"or pass --allow-missing (allow_missing=True) to drop blank cells)")
+                        f"or pass ratings.allow_missing (allow_missing=True) to drop blank cells)",
+                        settings=("ratings.allow_missing",))
                 records.append((rater, stim, model, motion, scale, _parse_score(table, number, scale, text)))
         if n_rows == 0:
             raise DataError(f"{table.path}: the sheet has no rating rows")
@@ -572,6 +568,14 @@ def holm(pvalues: Sequence[float]) -> np.ndarray:
     return out
 
 
+def _stats():
+    """scipy.stats, imported when an analysis first needs it: importing it
+    costs every command 0.5 s."""
+    from scipy import stats
+
+    return stats
+
+
 def rank_biserial(differences: Sequence[float]) -> float:
     """Matched-pairs rank-biserial correlation of paired differences.
 
@@ -584,7 +588,7 @@ def rank_biserial(differences: Sequence[float]) -> float:
     d = d[np.isfinite(d) & (d != 0)]
     if d.size == 0:
         return 0.0
-    ranks = stats.rankdata(np.abs(d))
+    ranks = _stats().rankdata(np.abs(d))
     plus = ranks[d > 0].sum()
     minus = ranks[d < 0].sum()
     return float((plus - minus) / (plus + minus))
@@ -639,7 +643,7 @@ def _prepare(ratings: pd.DataFrame, models_order: Sequence[str] | None,
     bad = score.isna() | (score != np.round(score)) | (score < SCORE_MIN) | (score > SCORE_MAX)
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
-        raise DataError(_one_line(
+        raise DataError(one_line(
             f"ratings table row {i + 1}, column score: {_show(str(ratings['score'].iloc[i]))} "
             f"is not a whole number {SCORE_MIN}..{SCORE_MAX}"))
     work["score"] = score.astype("int64")
@@ -658,7 +662,7 @@ def _prepare(ratings: pd.DataFrame, models_order: Sequence[str] | None,
             raise DataError(f"models_order lists model {dup[0]!r} twice")
         absent = [m for m in models if m not in present]
         if absent:
-            raise DataError(_one_line(
+            raise DataError(one_line(
                 f"models_order: model {absent[0]!r} has no ratings (models rated: {', '.join(present)})"))
         work = work[work["model"].isin(models)]
     else:
@@ -675,7 +679,7 @@ def _prepare(ratings: pd.DataFrame, models_order: Sequence[str] | None,
     dup = work.duplicated(["rater", "motion", "model", "scale"])
     if dup.any():
         r = work[dup].iloc[0]
-        raise DataError(_one_line(
+        raise DataError(one_line(
             f"ratings table: rater {r['rater']!r} scored model {r['model']!r}, motion {r['motion']!r} "
             f"on {r['scale']} more than once"))
     return work.reset_index(drop=True), models, scale_list
@@ -690,12 +694,12 @@ def _wilcoxon(d: np.ndarray) -> tuple[float, str, float]:
     ties = np.unique(magnitudes).size < magnitudes.size
     method = "exact" if (not ties and nz.size <= 50) else "asymptotic"
     try:
-        res = stats.wilcoxon(nz, zero_method="wilcox", alternative="two-sided", method=method)
+        res = _stats().wilcoxon(nz, zero_method="wilcox", alternative="two-sided", method=method)
     except ValueError:
         if method != "asymptotic":
             raise
         # SciPy < 1.11 calls the normal approximation "approx".
-        res = stats.wilcoxon(nz, zero_method="wilcox", alternative="two-sided", method="approx")
+        res = _stats().wilcoxon(nz, zero_method="wilcox", alternative="two-sided", method="approx")
     return float(res.statistic), method, float(res.pvalue)
 
 
@@ -745,7 +749,7 @@ def analyse(
                 chi2, p, w = 0.0, 1.0, 0.0
                 note = "every block gave all models the same score"
             else:
-                res = stats.friedmanchisquare(*matrix.T)
+                res = _stats().friedmanchisquare(*matrix.T)
                 chi2, p = float(res.statistic), float(res.pvalue)
                 w = chi2 / (n_blocks * (k - 1))
         friedman_rows.append({"scale": scale, "adjective_1": left, "adjective_7": right,
@@ -803,58 +807,51 @@ def plot_boxes(
     bottom); every score is drawn as a dot, jittered sideways and by at most
     0.12 up or down (fixed seed) so equal scores stay visible. The PNG is written atomically; returns ``path``.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     work, models, scale_list = _prepare(ratings, models_order, scales)
     if not scale_list:
         raise DataError("ratings table: no scores for the requested scales")
     n = len(scale_list)
     ncols = min(4, n)
     nrows = math.ceil(n / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.1 * ncols, 3.0 * nrows), dpi=110, squeeze=False)
+    fig = Figure(figsize=(3.1 * ncols, 3.0 * nrows), dpi=110)
+    axes = fig.subplots(nrows, ncols, squeeze=False)
     rng = np.random.default_rng(0)
     positions = np.arange(1, len(models) + 1)
-    try:
-        for index, scale in enumerate(scale_list):
-            ax = axes.flat[index]
-            left, right = _PAIR_OF[scale]
-            sub = work[work["scale"] == scale]
-            data = [sub.loc[sub["model"] == m, "score"].to_numpy(dtype=float) for m in models]
-            have = [i for i, d in enumerate(data) if d.size]
-            if have:
-                ax.boxplot([data[i] for i in have], positions=positions[have], widths=0.55,
-                           showfliers=False, medianprops={"color": "C3", "linewidth": 1.5})
-            for i, d in enumerate(data):
-                if d.size:
-                    x = positions[i] + rng.uniform(-0.22, 0.22, d.size)
-                    y = d + rng.uniform(-0.12, 0.12, d.size)  # scores are whole numbers
-                    ax.plot(x, y, "o", ms=3.2, alpha=0.55, color="C0", mec="none", zorder=3)
-            ax.set_xticks(positions)
-            ax.set_xticklabels(models, fontsize=7)
-            ax.set_xlim(0.4, len(models) + 0.6)
-            ax.set_ylim(SCORE_MIN - 0.5, SCORE_MAX + 0.5)
-            ticks = list(range(SCORE_MIN, SCORE_MAX + 1))
-            labels = [str(t) for t in ticks]
-            labels[0] = f"{left} 1"
-            labels[-1] = f"{right} 7"
-            ax.set_yticks(ticks)
-            ax.set_yticklabels(labels, fontsize=6.5)
-            ax.axhline(4, color="0.7", lw=0.8, ls=":")
-            ax.grid(axis="y", alpha=0.25)
-            ax.set_title(f"{left} / {right}", fontsize=8.5)
-            ax.set_xlabel("model", fontsize=7)
-        for ax in axes.flat[n:]:
-            ax.set_visible(False)
-        fig.suptitle("Impression scores per model (1 = left adjective, 7 = right; cf. paper Fig. 10)",
-                     fontsize=9.5)
-        fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png")
-    finally:
-        plt.close(fig)
+    for index, scale in enumerate(scale_list):
+        ax = axes.flat[index]
+        left, right = _PAIR_OF[scale]
+        sub = work[work["scale"] == scale]
+        data = [sub.loc[sub["model"] == m, "score"].to_numpy(dtype=float) for m in models]
+        have = [i for i, d in enumerate(data) if d.size]
+        if have:
+            ax.boxplot([data[i] for i in have], positions=positions[have], widths=0.55,
+                       showfliers=False, medianprops={"color": "C3", "linewidth": 1.5})
+        for i, d in enumerate(data):
+            if d.size:
+                x = positions[i] + rng.uniform(-0.22, 0.22, d.size)
+                y = d + rng.uniform(-0.12, 0.12, d.size)  # scores are whole numbers
+                ax.plot(x, y, "o", ms=3.2, alpha=0.55, color="C0", mec="none", zorder=3)
+        ax.set_xticks(positions)
+        ax.set_xticklabels(models, fontsize=7)
+        ax.set_xlim(0.4, len(models) + 0.6)
+        ax.set_ylim(SCORE_MIN - 0.5, SCORE_MAX + 0.5)
+        ticks = list(range(SCORE_MIN, SCORE_MAX + 1))
+        labels = [str(t) for t in ticks]
+        labels[0] = f"{left} 1"
+        labels[-1] = f"{right} 7"
+        ax.set_yticks(ticks)
+        ax.set_yticklabels(labels, fontsize=6.5)
+        ax.axhline(4, color="0.7", lw=0.8, ls=":")
+        ax.grid(axis="y", alpha=0.25)
+        ax.set_title(f"{left} / {right}", fontsize=8.5)
+        ax.set_xlabel("model", fontsize=7)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    fig.suptitle("Impression scores per model (1 = left adjective, 7 = right; cf. paper Fig. 10)",
+                 fontsize=9.5)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
     return atomic_write_bytes(Path(path), buf.getvalue())
 
 

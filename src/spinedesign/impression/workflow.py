@@ -14,7 +14,6 @@ made (their SHA-256 is in design.json).
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,10 +23,13 @@ import numpy as np
 from spinedesign.outputs import animations as animate
 from spinedesign.impression import ratings
 from spinedesign.files.transaction import OutputSet
-from spinedesign.kinematics.chain import Chain, forward
 from spinedesign.errors import DataError, ProblemError
+from spinedesign.files.digest import file_sha256
 from spinedesign.files.names import file_stem
-from spinedesign.study.problem import Study, load_study, problem_from_dict
+from spinedesign.modes import of as mode_of
+from spinedesign.modes.base import parse_joints
+from spinedesign.study.problem import problem_from_dict
+from spinedesign.study.study import Study, load_study
 from spinedesign.robot.description import RobotDesign, load_design
 
 
@@ -41,7 +43,7 @@ def load_measured(robot: RobotDesign) -> Study:
         rec = recorded.get(t.name)
         if rec is None or t.name not in frames:
             raise DataError(f"{t.path}: trial {t.name!r} is not in the design; rerun spinedesign optimize")
-        digest = hashlib.sha256(Path(t.path).read_bytes()).hexdigest()
+        digest = file_sha256(t.path) or "unreadable"
         if rec.get("sha256") and digest != rec["sha256"]:
             raise DataError(f"{t.path}: changed since the design was made (sha256 {digest[:12]}, the design "
                             f"has {rec['sha256'][:12]}); rerun spinedesign optimize")
@@ -57,7 +59,8 @@ def _pick_trials(robot: RobotDesign, names: list[str] | None) -> list[int]:
     out = []
     for n in names:
         if n not in known:
-            raise ProblemError(f"--trial {n!r}: not a trial of the design (trials: {', '.join(known)})")
+            raise ProblemError(f"animate.trial {n!r}: not a trial of the design (trials: {', '.join(known)})",
+                               settings=("animate.trial",))
         out.append(known.index(n))
     return out
 
@@ -85,7 +88,7 @@ def write_animations(design_path: Path, out: Path | None = None, trials: list[st
     if mp4 is None:
         mp4 = animate.ffmpeg_available()
     elif mp4 and not animate.ffmpeg_available():
-        raise ProblemError("--mp4: ffmpeg is not installed")
+        raise ProblemError("animate.mp4: ffmpeg is not installed", settings=("animate.mp4",))
     names = animation_names(robot, chosen, mp4)
     with OutputSet(out, names, force) as outputs:
         study = load_measured(robot)
@@ -121,33 +124,14 @@ class ModelMotion:
 def model_motions(robot: RobotDesign, study: Study) -> list[ModelMotion]:
     """The best model at each joint count, refitted from its recorded
     geometry, and the original motion."""
-    from spinedesign.api import design_options, parse_joints, search_options, speed_rate
-    from spinedesign.modes.design.fit import fit_design
-    from spinedesign.kinematics.angles import fit_chains
-
     out = [ModelMotion("original", "measured", 0.0, {t.name: t.xy for t in study.trials})]
+    mode = mode_of(robot.mode)
     best = robot.record.get("best", {})
     for n in sorted(best, key=int):
         entry = best[n]
         structure = parse_joints(entry["joints"], study.marker_names)
-        xy: dict[str, np.ndarray] = {}
-        if robot.mode == "design":
-            options = design_options(study).design
-            data, _ = study.pooled()
-            rest = study.reference
-            start = Chain(structure, np.asarray(entry["centres_mm"]) / 1000 + rest[0], rest)
-            fit = fit_design(structure, data, rest, options, starts=(start,), rate_hz=speed_rate(study))
-            p = forward(fit.chain, fit.q)
-            xy = {name: p[data.trial_of_frame == k] for k, name in enumerate(data.trial_names)}
-        else:
-            o = search_options(study)
-            lo, hi = np.full(structure.n_joints, o.joint_lo_rad), np.full(structure.n_joints, o.joint_hi_rad)
-            for g in study.groups():
-                chain = Chain.paper(structure, g.reference)
-                fit = fit_chains([chain], g.data, lo, hi, o.solver)[0]
-                p = forward(chain, fit.q)
-                xy.update({name: p[g.data.trial_of_frame == k] for k, name in enumerate(g.data.trial_names)})
-        out.append(ModelMotion(str(n), entry["joints"], float(entry["rms_mm"]), xy))
+        centres = np.asarray(entry["centres_mm"]) / 1000 if "centres_mm" in entry else None
+        out.append(ModelMotion(str(n), entry["joints"], float(entry["rms_mm"]), mode.replay(study, structure, centres)))
     return out
 
 
@@ -157,7 +141,8 @@ def _stimulus_trials(study: Study, trials: list[str] | None) -> list[str]:
     if trials:
         for n in trials:
             if n not in names:
-                raise ProblemError(f"--trial {n!r}: not a trial of the design (trials: {', '.join(names)})")
+                raise ProblemError(f"study.trial {n!r}: not a trial of the design (trials: {', '.join(names)})",
+                                   settings=("study.trial",))
         return list(trials)
     seen: dict[str, str] = {}
     for t in study.trials:
@@ -178,7 +163,7 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
     robot = load_design(design_path)
     out = Path(out) if out is not None else Path(design_path).parent / "study"
     if not 1 <= raters <= MAX_RATERS:
-        raise ProblemError(f"--raters {raters}: expected 1 to {MAX_RATERS} raters")
+        raise ProblemError(f"study.raters {raters}: expected 1 to {MAX_RATERS} raters", settings=("study.raters",))
     with OutputSet(out, STUDY_FILES, force, replace_set=True) as outputs:
         study = load_measured(robot)
         chosen = _stimulus_trials(study, trials)

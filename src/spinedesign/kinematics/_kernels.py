@@ -332,6 +332,18 @@ def n_chunks(n_prob):
     return min(n_prob, 256)
 
 
+@njit(cache=True)
+def _sizes(n_prob, n, n_alpha):
+    """Problems per chunk, and the length of one problem's coefficient vector."""
+    return (n_prob + n_chunks(n_prob) - 1) // max(n_chunks(n_prob), 1), 2 * n_alpha + 2 * n + 1
+
+
+@njit(cache=True)
+def _scratch(n, n_coef):
+    """One chunk's work arrays: vectors, matrices and coefficients of its problems."""
+    return np.zeros((N_VEC, n)), np.zeros((N_MAT, n, n)), np.empty(n_coef)
+
+
 @njit(cache=True, parallel=True)
 def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, bounds, pairs,
           max_iter, step_tol, segment, converged, iterations, energy, first_chunk, end_chunk):
@@ -351,13 +363,10 @@ def solve(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta,
     so that the caller can split the work into several calls, with the same
     results, and answer a signal between them."""
     n_prob, n = u.shape
-    block = (n_prob + n_chunks(n_prob) - 1) // max(n_chunks(n_prob), 1)
-    n_coef = 2 * alpha.shape[1] + 2 * n + 1
+    block, n_coef = _sizes(n_prob, n, alpha.shape[1])
     for c in prange(end_chunk - first_chunk):
         chunk = first_chunk + c
-        vec = np.zeros((N_VEC, n))
-        mat = np.zeros((N_MAT, n, n))
-        coef = np.empty(n_coef)
+        vec, mat, coef = _scratch(n, n_coef)
         state = np.zeros(n, dtype=np.int64)
         x = np.empty(n)
         prev = np.empty(n)
@@ -394,13 +403,10 @@ def energies(u, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, del
     """Cost of problems ``problems`` (K,) at u (K, n), into ``out`` (K,), for
     the chunks ``first_chunk`` to ``end_chunk - 1`` (see :func:`solve`)."""
     n_prob, n = u.shape
-    block = (n_prob + n_chunks(n_prob) - 1) // max(n_chunks(n_prob), 1)
-    n_coef = 2 * alpha.shape[1] + 2 * n + 1
+    block, n_coef = _sizes(n_prob, n, alpha.shape[1])
     for c in prange(end_chunk - first_chunk):
         chunk = first_chunk + c
-        vec = np.zeros((N_VEC, n))
-        mat = np.zeros((N_MAT, n, n))
-        coef = np.empty(n_coef)
+        vec, mat, coef = _scratch(n, n_coef)
         x = np.empty(n)
         for k in range(chunk * block, min(n_prob, (chunk + 1) * block)):
             _gather(k, problems, n_frames, n_patterns, pattern, alpha, beta, gamma, delta, const, coef)

@@ -1,1 +1,21 @@
-"""The modes: how a chain's geometry is fitted and its structure searched."""
+"""The modes: how a chain's geometry is fitted and its structures searched.
+
+Each mode is one object satisfying :class:`spinedesign.modes.base.Mode`;
+:func:`of` finds the one a problem's ``search.mode`` names. A new mode is a
+new subpackage whose object is added to :data:`MODES`.
+"""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+
+from spinedesign.modes.base import Mode
+from spinedesign.modes.design.mode import DesignMode
+from spinedesign.modes.paper.mode import PaperMode
+
+MODES: MappingProxyType[str, Mode] = MappingProxyType({"design": DesignMode(), "paper": PaperMode()})
+
+
+def of(name: str) -> Mode:
+    """The mode called ``name`` (a problem's ``search.mode``; design.json's ``mode``)."""
+    return MODES[name]

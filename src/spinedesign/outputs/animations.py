@@ -19,24 +19,29 @@ longer frame; MP4 needs ffmpeg (see :func:`ffmpeg_available`). To keep a
 10 s clip at 30 fps to a few seconds, the still parts of an animation (axes,
 ticks, labels, titles) are drawn once and reused as a backdrop, and GIF frames
 share one palette.
+
+The figures are matplotlib :class:`~matplotlib.figure.Figure` objects drawn by
+the Agg canvas, not pyplot's: no global backend is set and none is closed.
+:func:`build_comparison`, :func:`build_stimulus` and :func:`build_stroboscope`
+return the figures the writers draw, for inspection.
 """
 
 from __future__ import annotations
 
+from io import BytesIO
 from pathlib import Path
 
 import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation
 from matplotlib.artist import Artist
 from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from PIL import Image
 
 from spinedesign.files.atomic import atomic_write
 from spinedesign.files.names import plot_text
-
-matplotlib.use("Agg")  # after importing pyplot is fine: pyplot picks its backend on first use
 
 Limits = tuple[tuple[float, float], tuple[float, float]]
 
@@ -147,6 +152,19 @@ def write_stroboscope(path: Path, robot: np.ndarray, joints: np.ndarray, rate_hz
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"path: {path} must end in .png")
+    fig = build_stroboscope(robot, joints, rate_hz, n_poses, measured, title, links)
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
+
+
+def build_stroboscope(robot: np.ndarray, joints: np.ndarray, rate_hz: float, n_poses: int = 8,
+                      measured: np.ndarray | None = None, title: str = "",
+                      links: np.ndarray | None = None) -> Figure:
+    """The figure :func:`write_stroboscope` saves (same arguments but the path and dpi).
+
+    One axes in mm: per pose, ``links`` (when given) as a grey line, the robot
+    markers as a blue line, the joints as red circles and ``measured`` (when
+    given) as grey stars; the last pose's artists carry the legend labels.
+    """
     if not rate_hz > 0:
         raise ValueError(f"rate_hz: must be > 0 Hz, got {rate_hz}")
     if int(n_poses) < 1:
@@ -154,11 +172,38 @@ def write_stroboscope(path: Path, robot: np.ndarray, joints: np.ndarray, rate_hz
     robot, joints, measured = _check_robot(robot, joints, measured, measured_optional=True)
     links = _check_links(links, len(robot))
     poses = np.unique(np.rint(np.linspace(0, len(robot) - 1, int(n_poses))).astype(int))
-    fig = _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links)
-    try:
-        return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"))
-    finally:
-        plt.close(fig)
+    return _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links)
+
+
+def build_comparison(measured: np.ndarray, robot: np.ndarray, joints: np.ndarray, rate_hz: float,
+                     frame: int = 0, title: str = "", links: np.ndarray | None = None) -> Figure:
+    """The figure of :func:`write_comparison` drawn in full at recording frame ``frame``.
+
+    Axes "measured" (one line: ``measured``) and "robot" (three lines: the
+    ``links`` skeleton, empty without links, the robot markers and the joint
+    centres), in mm with the animation's shared limits; the figure's last
+    text is the clock. The animation's frames are this figure at other frames.
+    """
+    if not rate_hz > 0:
+        raise ValueError(f"rate_hz: must be > 0 Hz, got {rate_hz}")
+    robot, joints, measured = _check_robot(robot, joints, measured)
+    links = _check_links(links, len(robot))
+    frame = _check_frame(frame, len(robot))
+    limits = shared_limits(measured, robot, joints, *(() if links is None else (links,)))
+    fig, update, _ = _comparison_figure(measured, robot, joints, rate_hz, limits, title, links)
+    update(frame)
+    return fig
+
+
+def build_stimulus(xy: np.ndarray, frame: int = 0, limits: Limits | None = None) -> Figure:
+    """The figure of :func:`write_stimulus` drawn at recording frame ``frame``:
+    one axes, switched off, with one line (``xy`` in mm) and no text."""
+    xy = _as_xy("xy", xy)
+    frame = _check_frame(frame, len(xy))
+    limits = shared_limits(xy) if limits is None else _check_limits(limits)
+    fig, update, _ = _stimulus_figure(xy, limits)
+    update(frame)
+    return fig
 
 
 # --- validation -----------------------------------------------------------------
@@ -201,6 +246,13 @@ def _check_robot(robot: np.ndarray, joints: np.ndarray, measured: np.ndarray | N
     return robot, joints, measured
 
 
+def _check_frame(frame: int, n_frames: int) -> int:
+    """``frame`` as an int index into ``n_frames`` recording frames."""
+    if not 0 <= int(frame) < n_frames:
+        raise ValueError(f"frame: must be in 0..{n_frames - 1}, got {frame}")
+    return int(frame)
+
+
 def _check_limits(limits: Limits) -> Limits:
     """``limits`` as floats ((xmin, xmax), (ymin, ymax)) mm, each increasing and finite."""
     arr = np.asarray(limits, dtype=float)
@@ -236,9 +288,18 @@ def _set_view(ax, limits: Limits) -> None:
     ax.set_aspect("equal", adjustable="box")
 
 
+def _new_figure(size_in: tuple[float, float]) -> Figure:
+    """A figure of ``size_in`` (inches) at the default dpi on an Agg canvas, so
+    ``fig.canvas.draw()`` and ``fig.canvas.buffer_rgba()`` work without pyplot."""
+    fig = Figure(figsize=size_in)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def _comparison_figure(measured, robot, joints, rate_hz, limits, title, links=None):
     """The two-panel figure, its per-frame update function and the artists it moves."""
-    fig, (left, right) = plt.subplots(1, 2, figsize=COMPARISON_SIZE_IN)
+    fig = _new_figure(COMPARISON_SIZE_IN)
+    left, right = fig.subplots(1, 2)
     for ax, name in ((left, "measured"), (right, "robot")):
         _set_view(ax, limits)
         ax.set_title(name, fontsize=9)
@@ -266,7 +327,7 @@ def _comparison_figure(measured, robot, joints, rate_hz, limits, title, links=No
 
 def _stimulus_figure(xy, limits):
     """The neutral one-panel figure (no text, no ticks), its update function and moving artist."""
-    fig = plt.figure(figsize=STIMULUS_SIZE_IN)
+    fig = _new_figure(STIMULUS_SIZE_IN)
     ax = fig.add_axes((0.02, 0.02, 0.96, 0.96))
     _set_view(ax, limits)
     ax.set_axis_off()
@@ -280,9 +341,10 @@ def _stimulus_figure(xy, limits):
 
 def _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links=None):
     """The stroboscopic figure: poses ``poses`` overlaid, light (early) to dark (late)."""
-    fig, ax = plt.subplots(figsize=STROBOSCOPE_SIZE_IN)
+    fig = _new_figure(STROBOSCOPE_SIZE_IN)
+    ax = fig.subplots()
     shades = np.linspace(0.3, 1.0, len(poses)) if len(poses) > 1 else np.array([1.0])
-    cmap = plt.get_cmap("Blues")
+    cmap = matplotlib.colormaps["Blues"]
     span = f"t = {poses[0] / rate_hz:.2f}-{poses[-1] / rate_hz:.2f} s, light to dark"
     for k, (i, s) in enumerate(zip(poses, shades)):
         last = k == len(poses) - 1
@@ -307,27 +369,74 @@ def _stroboscope_figure(robot, joints, measured, poses, rate_hz, title, links=No
 # --- writing --------------------------------------------------------------------
 
 
-class _GifWriter(animation.PillowWriter):
-    """matplotlib's PillowWriter, with every frame mapped onto one shared palette
-    before saving: Pillow then skips a palette search per frame, which is most of
-    its time."""
+def _save_animation(path: Path, animated: tuple, frames: np.ndarray, fps: float, dpi: int) -> Path:
+    """Write the animation ``animated`` = (fig, update, moving artists) into ``path``
+    atomically: ``update(i)`` for each recording frame i in ``frames``, at ``fps``
+    and ``dpi``; a GIF with Pillow (:func:`_write_gif`), an MP4 with matplotlib's
+    ffmpeg writer."""
+    fig, update, moving = animated
+    gif = path.suffix.lower() == ".gif"
 
-    def finish(self) -> None:
-        self._frames = _on_shared_palette(getattr(self, "_frames", []))
-        super().finish()
+    def render(tmp: str) -> None:
+        if not gif and not ffmpeg_available():
+            raise RuntimeError("writing MP4 needs ffmpeg, which matplotlib cannot find")
+        fig.set_dpi(dpi)
+        if gif:
+            _write_gif(tmp, fig, update, moving, frames, fps, dpi)
+            return
+        writer = animation.FFMpegWriter(fps=fps)
+        with writer.saving(fig, tmp, dpi):
+            _freeze_background(fig, moving)  # after setup, which may resize the figure for h264
+            for i in frames:
+                update(int(i))
+                writer.grab_frame()
+
+    return atomic_write(path, render)
 
 
-def _on_shared_palette(frames: list, n_samples: int = 16) -> list:
-    """RGB ``frames`` (PIL images) as palette ("P") images sharing one palette:
-    the 256 commonest colours of ``n_samples`` evenly spaced frames, so the
-    background, lines and dots keep their exact colours; any other colour (an
-    anti-aliased edge) maps to its nearest. Unchanged if a frame is not RGB."""
+def _write_gif(tmp: str, fig: Figure, update, moving, frames: np.ndarray, fps: float, dpi: int) -> None:
+    """The GIF of ``fig`` at ``update(i)`` for each i in ``frames`` into ``tmp``:
+    every frame rendered as matplotlib's PillowWriter renders it (RGBA at ``dpi``,
+    RGB when opaque), all put on one shared palette (:func:`_on_shared_palette`)
+    and saved by Pillow, 1000 / ``fps`` ms (whole ms) a frame, looping."""
+    w, h = fig.get_size_inches()
+    size = int(w * dpi + 1e-8), int(h * dpi + 1e-8)
+    images = []
+    with matplotlib.rc_context({"savefig.bbox": None}):  # as matplotlib's movie writers: frames keep their size
+        _freeze_background(fig, moving)
+        for i in frames:
+            update(int(i))
+            buf = BytesIO()
+            fig.savefig(buf, format="rgba", dpi=dpi)
+            image = Image.frombuffer("RGBA", size, buf.getbuffer(), "raw", "RGBA", 0, 1)
+            images.append(image if image.getextrema()[3][0] < 255 else image.convert("RGB"))
+    images = _on_shared_palette(images)
+    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+
+def _on_shared_palette(frames: list[Image.Image], n_samples: int = 16) -> list[Image.Image]:
+    """RGB ``frames`` as palette ("P") images sharing one palette, so that Pillow
+    skips a palette search per frame, which is most of its time: the 256
+    commonest colours of ``n_samples`` evenly spaced frames (most pixels first,
+    ties in RGB order), so the background, lines and dots keep their exact
+    colours; any other colour (an anti-aliased edge) maps to its nearest (RGB
+    distance, the first entry on ties). Unchanged if a frame is not RGB.
+
+    Pillow counts the colours (``getcolors``); the mapping is a lookup table
+    here because Pillow's own (``quantize(palette=...)``) looks colours up on a
+    6-bit-per-channel grid, which maps even palette colours (white) to a
+    neighbouring entry.
+    """
     if not frames or any(f.mode != "RGB" for f in frames):
         return frames
     picks = frames[:: max(1, len(frames) // n_samples)][:n_samples]
-    values, counts = np.unique(np.concatenate([_packed(f) for f in picks]), return_counts=True)
-    palette = values[np.argsort(-counts, kind="stable")[:256]]
-    flat_palette = _unpacked(palette).astype(np.uint8).ravel().tolist()
+    counts: dict[tuple[int, int, int], int] = {}
+    for frame in picks:
+        for count, colour in frame.getcolors(frame.width * frame.height):
+            counts[colour] = counts.get(colour, 0) + count
+    commonest = sorted(counts, key=lambda colour: (-counts[colour], colour))[:256]
+    palette = _packed(np.array(commonest, dtype=np.int64))
+    flat_palette = [v for colour in commonest for v in colour]
     lookup = np.full(1 << 24, -1, dtype=np.int16)  # 0xRRGGBB -> palette index, -1 not seen yet
     out = []
     for frame in frames:
@@ -343,9 +452,9 @@ def _on_shared_palette(frames: list, n_samples: int = 16) -> list:
     return out
 
 
-def _packed(frame) -> np.ndarray:
-    """The pixels of an RGB PIL image as 0xRRGGBB integers (int64), row by row."""
-    rgb = np.asarray(frame, dtype=np.int64).reshape(-1, 3)
+def _packed(rgb) -> np.ndarray:
+    """RGB pixels (an RGB PIL image, row by row, or an (N, 3) array) as 0xRRGGBB integers (int64)."""
+    rgb = np.asarray(rgb, dtype=np.int64).reshape(-1, 3)
     return (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
 
 
@@ -360,36 +469,6 @@ def _nearest(colours: np.ndarray, palette: np.ndarray) -> np.ndarray:
     ``colours``; both are 0xRRGGBB integers."""
     diff = _unpacked(colours)[:, None, :] - _unpacked(palette)[None, :, :]
     return (diff**2).sum(axis=2).argmin(axis=1)
-
-
-def _writer(suffix: str, fps: float) -> animation.AbstractMovieWriter:
-    """The matplotlib movie writer for ``suffix`` (.gif: Pillow, .mp4: ffmpeg)."""
-    if suffix.lower() == ".gif":
-        return _GifWriter(fps=fps)
-    if not ffmpeg_available():
-        raise RuntimeError("writing MP4 needs ffmpeg, which matplotlib cannot find")
-    return animation.FFMpegWriter(fps=fps)
-
-
-def _save_animation(path: Path, animated: tuple, frames: np.ndarray, fps: float, dpi: int) -> Path:
-    """Write the animation ``animated`` = (fig, update, moving artists) into ``path``
-    atomically: ``update(i)`` for each recording frame i in ``frames``, at ``fps``
-    and ``dpi``. Always closes the figure."""
-    fig, update, moving = animated
-
-    def render(tmp: str) -> None:
-        writer = _writer(path.suffix, fps)
-        fig.set_dpi(dpi)
-        with writer.saving(fig, tmp, dpi):
-            _freeze_background(fig, moving)  # after setup, which may resize the figure for h264
-            for i in frames:
-                update(int(i))
-                writer.grab_frame()
-
-    try:
-        return atomic_write(path, render)
-    finally:
-        plt.close(fig)
 
 
 def _freeze_background(fig, moving) -> None:

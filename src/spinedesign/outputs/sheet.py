@@ -13,19 +13,17 @@ import io
 import re
 from dataclasses import dataclass
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from markdown_it import MarkdownIt
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from markdown_it import MarkdownIt  # noqa: E402
-
-from spinedesign import __version__  # noqa: E402
-from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, joint_table, cut_lengths_m  # noqa: E402
-from spinedesign.files.names import markdown_code, markdown_text  # noqa: E402
-from spinedesign.study.plane import axis_name  # noqa: E402
-from spinedesign.robot.description import MIN_SPEED_FRAMES, RobotDesign, speed_method  # noqa: E402
+from spinedesign import __version__
+from spinedesign.modes import of as mode_of
+from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table, payload_kg
+from spinedesign.files.names import markdown_code, markdown_text
+from spinedesign.study.plane import axis_name
+from spinedesign.robot.description import MIN_SPEED_FRAMES, RobotDesign, speed_method
 
 #: The plots of the sheet, by file name.
 PLOT_FILES = ("spec_error_curve.png", "spec_robot.png", "spec_angles.png", "spec_torques.png")
@@ -79,10 +77,10 @@ def _names(names) -> str:
     return ", ".join(markdown_text(n) for n in names)
 
 
-def _png(fig) -> bytes:
+def _png(fig: Figure) -> bytes:
+    """``fig`` as PNG bytes, without the Software tag (no matplotlib version in them)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
     return buf.getvalue()
 
 
@@ -95,17 +93,17 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
     summary = bom_summary(lines)
     hw = sizing.hardware
     structure_kg = float(lines["total_mass_kg"].sum())
-    payload_kg = hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum())
+    payload = payload_kg(robot, hw)
     cost = float(lines["total_cost_eur"].sum())
     n = robot.n_joints
     md = [f"# Robotic spine spec sheet: {markdown_text(robot.study)}", ""]
     md += [f"{n} movable joint{'s' if n > 1 else ''} above {_names(robot.joint_names)}; "
            f"RMS marker error {robot.rms_m * 1000:.2f} mm; structure {structure_kg:.3f} kg "
-           f"(+ {payload_kg:.3f} kg payload); parts {cost:.2f} EUR. "
+           f"(+ {payload:.3f} kg payload); parts {cost:.2f} EUR. "
            f"Made by spinedesign {__version__} ({robot.mode} mode).", ""]
-    if robot.mode == "paper":
-        md += ["Paper mode: each subject was fitted with links copied from its own posture, and the error above "
-               "is that fit's; the robot's links copy the subjects' mean posture and replay their angles.", ""]
+    note = mode_of(robot.mode).sheet_note
+    if note:
+        md += [note, ""]
     if not sizing.ok:
         md += ["> **NOT BUILDABLE WITH THIS CATALOGUE.** "
                + " ".join(f"{markdown_text(s)}." for s in sizing.shortfalls), ""]
@@ -131,8 +129,7 @@ def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
     md += ["## Files", "", "`robot.urdf` (z up), `robot.xml` (MuJoCo, z up), `robot.osim` (OpenSim, y up), "
            "`trajectories/<trial>.csv` (time_s, angles in deg, rod positions in mm from fully retracted), "
            "`bom.csv`, `bom.xlsx`, `links.csv`. Regenerate with `spinedesign export all design.json`.", ""]
-    plots = dict(zip(PLOT_FILES, (_error_plot(rec), _robot_plot(robot), _angles_plot(robot),
-                                  _torque_plot(robot, sizing))))
+    plots = dict(zip(PLOT_FILES, map(_png, build_figures(robot, sizing))))
     return SpecSheet("\n".join(md), plots)
 
 
@@ -238,9 +235,18 @@ def _choice_text(rec: dict) -> str:
             f"Chosen: {rec.get('n_joints')} joint(s), {'+'.join(markdown_text(j) for j in rec.get('joints', []))}.")
 
 
-def _error_plot(rec: dict) -> bytes:
+def build_figures(robot: RobotDesign, sizing: Sizing) -> tuple[Figure, Figure, Figure, Figure]:
+    """The sheet's plots as figures, in the order of :data:`PLOT_FILES`."""
+    return (build_error_figure(robot.record), build_robot_figure(robot), build_angles_figure(robot),
+            build_torque_figure(robot, sizing))
+
+
+def build_error_figure(rec: dict) -> Figure:
+    """``spec_error_curve.png``: the best RMS (mm) per joint count from the
+    design record ``rec``, the tolerance line and the chosen design."""
     best = _best_table(rec)
-    fig, ax = plt.subplots(figsize=(6.0, 3.6), dpi=100)
+    fig = Figure(figsize=(6.0, 3.6), dpi=100)
+    ax = fig.subplots()
     if len(best):
         ax.plot(best["n_joints"], best["rms_mm"], "o-", color="C0", label="best structure")
         tol = rec.get("choice", {}).get("tolerance_pct")
@@ -254,16 +260,19 @@ def _error_plot(rec: dict) -> bytes:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _robot_plot(robot: RobotDesign) -> bytes:
+def build_robot_figure(robot: RobotDesign) -> Figure:
+    """``spec_robot.png``: the links, markers and joints (mm) in the rest
+    posture and the most forward and most backward fitted ones."""
     q = robot.all_q()
     p = robot.marker_positions(q)
     lean = p[:, -1, 0]
     frames = [("rest", np.zeros((1, robot.n_joints)), "k"),
               ("most forward", q[[int(np.argmax(lean))]], "C3"), ("most backward", q[[int(np.argmin(lean))]], "C0")]
-    fig, ax = plt.subplots(figsize=(5.0, 5.0), dpi=100)
+    fig = Figure(figsize=(5.0, 5.0), dpi=100)
+    ax = fig.subplots()
     for label, qq, colour in frames:
         pts = robot.marker_positions(qq)[0] * 1000
         cj = robot.joint_positions(qq)[0] * 1000
@@ -279,12 +288,15 @@ def _robot_plot(robot: RobotDesign) -> bytes:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _angles_plot(robot: RobotDesign) -> bytes:
+def build_angles_figure(robot: RobotDesign) -> Figure:
+    """``spec_angles.png``: one panel per joint, its angle (deg) over every
+    trial one after another, and the allowed range shaded."""
     n = robot.n_joints
-    fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.5 * n + 0.6), dpi=100, sharex=True, squeeze=False)
+    fig = Figure(figsize=(7.5, 1.5 * n + 0.6), dpi=100)
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     offset = 0.0
     for m in robot.motions:
         t = offset + m.time_s
@@ -302,12 +314,15 @@ def _angles_plot(robot: RobotDesign) -> bytes:
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time over the trials, one after another (s)")
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _torque_plot(robot: RobotDesign, sizing: Sizing) -> bytes:
+def build_torque_figure(robot: RobotDesign, sizing: Sizing) -> Figure:
+    """``spec_torques.png``: one panel per joint, the gravity demand (N m) per
+    fitted frame against the flexion and extension capacities over the safety factor."""
     n = robot.n_joints
-    fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.5 * n + 0.6), dpi=100, sharex=True, squeeze=False)
+    fig = Figure(figsize=(7.5, 1.5 * n + 0.6), dpi=100)
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     frames = np.arange(len(sizing.gravity_nm))
     for j, s in enumerate(sizing.joints):
         ax = axes[j, 0]
@@ -321,4 +336,4 @@ def _torque_plot(robot: RobotDesign, sizing: Sizing) -> bytes:
     axes[0, 0].legend(fontsize=6, loc="upper right")
     axes[-1, 0].set_xlabel("fitted frame (all trials)")
     fig.tight_layout()
-    return _png(fig)
+    return fig

@@ -141,7 +141,6 @@ import logging
 import math
 import os
 import re
-import stat
 import struct
 from collections.abc import Mapping
 from io import BytesIO, StringIO
@@ -152,7 +151,8 @@ import numpy as np
 import pandas as pd
 
 from spinedesign.files.atomic import atomic_write_text
-from spinedesign.errors import DataError, MarkerError, ProblemError
+from spinedesign.files.reading import check_regular_file, excerpt, read_bounded, size_text
+from spinedesign.errors import DataError, MarkerError, ProblemError, one_line
 from spinedesign.recordings.trial import Trial
 
 log = logging.getLogger(__name__)
@@ -208,18 +208,10 @@ _MIXED_UNITS_FACTOR = 20.0
 # --------------------------------------------------------------------------
 
 
-def _one_line(text: object) -> str:
-    """Collapse any text (e.g. a library's exception message) to one line."""
-    return " ".join(str(text).split())
-
-
 def _fail(path: Path | str, what: str) -> DataError:
     """A :class:`DataError` whose message is ``"<path>: <what>"`` on one line."""
-    return DataError(_one_line(f"{path}: {what}"))
+    return DataError(one_line(f"{path}: {what}"))
 
-
-#: Characters of a file's text that a message may quote (see :func:`excerpt`).
-EXCERPT_CHARS = 24
 
 #: Largest recording read, bytes (2 GiB). A text recording that size holds
 #: about as many cells as :data:`MAX_SAMPLES` allows.
@@ -250,97 +242,22 @@ UNIT_RANGE_M = (1e-9, 1e3)
 #: applied) is not a position: the file is corrupt or its units are wrong.
 MAX_COORDINATE_M = 1e4
 
-_FILE_KINDS = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-               (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
-
-
-def excerpt(text: object, limit: int = EXCERPT_CHARS) -> str:
-    """A token of a file's text for an error message: quoted, at most
-    ``limit`` characters (then "..."), non-printable characters escaped.
-
-    Every message that quotes what a file holds goes through this, so that
-    no message echoes more of a file than the offending token's start.
-    """
-    text = str(text)
-    cut = len(text) > limit
-    shown = repr(text[:limit])
-    return shown + "..." if cut else shown
-
-
-def _size_text(n_bytes: int) -> str:
-    """A byte count as "2 GiB", "16 MiB", "3.5 KiB"."""
-    size = float(n_bytes)
-    for unit in ("bytes", "KiB", "MiB", "GiB"):
-        if size < 1024 or unit == "GiB":
-            return f"{size:.3g} {unit}" if unit != "bytes" else f"{n_bytes} bytes"
-        size /= 1024
-    return f"{n_bytes} bytes"  # pragma: no cover
-
-
-def check_regular_file(path: str | os.PathLike, what: str = "file", max_bytes: int = MAX_RECORDING_BYTES,
-                       error: type[Exception] = DataError) -> int:
-    """Refuse, by name, anything but a readable regular file of at most ``max_bytes``.
-
-    Only ``os.stat`` is used (the file is never opened), so a FIFO cannot
-    block and a device (``/dev/zero``) cannot be read without end.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file.
-    what : str
-        What the file is, for messages ("file", "problem file", "catalogue
-        file", ...): ``"<path>: no such <what>"``.
-    max_bytes : int
-        Largest size accepted.
-    error : type
-        The :class:`~spinedesign.errors.SpineDesignError` subclass to raise.
-
-    Returns
-    -------
-    int
-        The file's size in bytes.
-    """
-    p = Path(path)
-    try:
-        info = os.stat(p)
-    except FileNotFoundError:
-        raise error(_one_line(f"{p}: no such {what}")) from None
-    except NotADirectoryError:
-        raise error(_one_line(f"{p}: no such {what} (a part of the path is not a folder)")) from None
-    except OSError as exc:
-        raise error(_one_line(f"{p}: cannot be read ({exc.strerror or exc})")) from None
-    if not stat.S_ISREG(info.st_mode):
-        kind = next((name for test, name in _FILE_KINDS if test(info.st_mode)), "not a file")
-        raise error(_one_line(f"{p}: not a regular file ({kind})"))
-    if not os.access(p, os.R_OK):
-        raise error(_one_line(f"{p}: cannot be read (permission denied)"))
-    if info.st_size > max_bytes:
-        raise error(_one_line(f"{p}: is {_size_text(info.st_size)}, more than the {_size_text(max_bytes)} "
-                              f"a {what} may be"))
-    return int(info.st_size)
-
-
-def read_bounded(path: str | os.PathLike, what: str = "file", max_bytes: int = MAX_RECORDING_BYTES,
-                 error: type[Exception] = DataError) -> bytes:
-    """The bytes of a regular file (see :func:`check_regular_file`), reading at
-    most ``max_bytes`` even if the file grows meanwhile (or, like the files
-    of /proc, states a size of 0)."""
-    check_regular_file(path, what, max_bytes, error)
-    try:
-        with open(path, "rb") as handle:
-            data = handle.read(max_bytes + 1)
-    except OSError as exc:
-        raise error(_one_line(f"{path}: cannot be read ({exc.strerror or exc})")) from None
-    if len(data) > max_bytes:
-        raise error(_one_line(f"{path}: is more than the {_size_text(max_bytes)} a {what} may be"))
-    return data
-
-
 def _check_readable(path: Path) -> None:
     """Raise DataError unless ``path`` is a readable regular file of at most
     :data:`MAX_RECORDING_BYTES`."""
     check_regular_file(path, "file", MAX_RECORDING_BYTES)
+
+
+def _recording_text(p: Path, rate_hz: float | None, units: object) -> str:
+    """A text recording's contents, after the checks every text reader makes
+    first: a readable regular file, valid rate and unit overrides, not empty."""
+    _check_readable(p)
+    _check_rate_override(rate_hz)
+    _unit_override(units)
+    text = _read_text(p)
+    if not text or text.isspace():
+        raise _fail(p, "file is empty")
+    return text
 
 
 def _check_samples(path: Path, n_frames: int, n_points: int, what: str = "") -> None:
@@ -456,8 +373,9 @@ def _resolve_units(path: Path, found: str | None, override: object, default: str
     if found is not None and str(found).strip():
         file_unit = _normalize_unit(str(found))
         if file_unit is None and unit is None:
-            raise _fail(path, f"unknown length unit {excerpt(str(found).strip())} (expected mm, cm, m, in or ft; "
-                              "give the unit with --units or the trial's units key)")
+            raise DataError(one_line(f"{path}: unknown length unit {excerpt(str(found).strip())} (expected mm, cm, m, "
+                                     "in or ft; give the unit with trials.units or the trial's units key)"),
+                            settings=("trials.units",))
     if unit is not None:
         if file_unit is not None and file_unit != unit:
             log.warning("%s: file says units %s, using units=%r as requested", path, excerpt(str(found).strip()), unit)
@@ -1122,7 +1040,7 @@ def _c3d_read_ezc3d(path: Path, header: dict) -> tuple[Mapping, np.ndarray, np.n
     try:
         c3d = ezc3d.c3d(str(path))
     except Exception as exc:  # ezc3d raises RuntimeError, OSError, IndexError, ...
-        log.debug("%s: ezc3d: %s", path, _one_line(exc))
+        log.debug("%s: ezc3d: %s", path, one_line(exc))
         if "not standard" not in str(exc):
             raise _fail(path, _c3d_failure(exc)) from None
         malformed = ("the C3D parameter section is malformed (its records do not follow one another as the "
@@ -1135,7 +1053,7 @@ def _c3d_read_ezc3d(path: Path, header: dict) -> tuple[Mapping, np.ndarray, np.n
                 c3d = ezc3d.c3d(str(path), ignore_bad_formatting=True)
                 params = None
         except Exception as exc2:
-            log.debug("%s: tolerant reading: %s", path, _one_line(exc2))
+            log.debug("%s: tolerant reading: %s", path, one_line(exc2))
             raise _fail(path, malformed) from None
         log.warning("%s: the C3D parameter section does not follow the C3D standard (its records do not "
                     "chain); read it anyway - check the labels and rate", path)
@@ -1152,7 +1070,7 @@ def _c3d_ezc3d_arrays(path: Path, c3d) -> tuple[Mapping, np.ndarray, np.ndarray]
         raw = np.asarray(c3d["data"]["points"], dtype=np.float64)
         residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=np.float64)
     except (KeyError, TypeError) as exc:
-        raise _fail(path, f"has no POINT data ({_one_line(exc)[:60]})") from None
+        raise _fail(path, f"has no POINT data ({one_line(exc)[:60]})") from None
     return params, raw, residuals
 
 
@@ -1318,7 +1236,7 @@ def _c3d_file_parameters(path: Path, header: dict) -> dict | None:
                 data = handle.read()
         return _c3d_parameters(path, data, header)
     except (OSError, DataError, struct.error, ValueError, IndexError) as exc:
-        log.debug("%s: parameter section not parsed directly (%s)", path, _one_line(exc))
+        log.debug("%s: parameter section not parsed directly (%s)", path, one_line(exc))
         return None
 
 
@@ -1569,12 +1487,7 @@ def read_trc(path: str | os.PathLike, units: str | float | None = None, rate_hz:
         ``time_start_s``.
     """
     p = Path(path)
-    _check_readable(p)
-    _check_rate_override(rate_hz)
-    _unit_override(units)
-    text = _read_text(p)
-    if not text or text.isspace():
-        raise _fail(p, "file is empty")
+    text = _recording_text(p, rate_hz, units)
     lines, data_at = _take_lines(text, 5)
     first = lines[0].split()
     if not first or first[0] != "PathFileType":
@@ -1754,12 +1667,7 @@ def read_motive_csv(path: str | os.PathLike, units: str | float | None = None, r
         ``motive_marker_types``.
     """
     p = Path(path)
-    _check_readable(p)
-    _check_rate_override(rate_hz)
-    _unit_override(units)
-    text = _read_text(p)
-    if not text or text.isspace():
-        raise _fail(p, "file is empty")
+    text = _recording_text(p, rate_hz, units)
     lines, _ = _take_lines(text, 41)
     first_row = _csv_cells(p, lines[0], 1)
     if not first_row or not first_row[0].strip().startswith(_MOTIVE_MAGIC):
@@ -1972,12 +1880,7 @@ def read_bvh(path: str | os.PathLike, units: str | float | None = None, rate_hz:
         shape (n_frames, n_joints, 3); ``up_axis`` "+y".
     """
     p = Path(path)
-    _check_readable(p)
-    _check_rate_override(rate_hz)
-    _unit_override(units)
-    text = _read_text(p)
-    if not text or text.isspace():
-        raise _fail(p, "file is empty")
+    text = _recording_text(p, rate_hz, units)
     first = _take_lines(text, 1, re.search(r"\S", text).start())[0][0].strip()
     if first.upper() != "HIERARCHY":
         raise _fail(p, "is not a BVH file (does not start with 'HIERARCHY')")
@@ -1985,8 +1888,8 @@ def read_bvh(path: str | os.PathLike, units: str | float | None = None, rate_hz:
     if motion is None:
         raise _fail(p, "file is truncated (no MOTION section)")
     if motion.start() > _MAX_BVH_HIERARCHY_BYTES:
-        raise _fail(p, f"the HIERARCHY section is {_size_text(motion.start())}, more than the "
-                       f"{_size_text(_MAX_BVH_HIERARCHY_BYTES)} a skeleton may take")
+        raise _fail(p, f"the HIERARCHY section is {size_text(motion.start())}, more than the "
+                       f"{size_text(_MAX_BVH_HIERARCHY_BYTES)} a skeleton may take")
     lines = text[:motion.start()].split("\n")
     nodes, n_channels = _bvh_hierarchy(p, lines)
     motion_line = len(lines)  # 1-based line number of the MOTION line
@@ -2188,20 +2091,7 @@ def _bvh_forward_kinematics(nodes: Sequence[_BvhNode], values: np.ndarray) -> np
 
 
 def _bvh_fk_chunk(nodes: Sequence[_BvhNode], values: np.ndarray) -> np.ndarray:
-    """World positions of all nodes for a block of frames.
-
-    Parameters
-    ----------
-    nodes : sequence of _BvhNode
-        Parents before children.
-    values : np.ndarray
-        Shape (n_frames, n_channels).
-
-    Returns
-    -------
-    np.ndarray
-        Shape (n_frames, n_nodes, 3), file units.
-    """
+    """:func:`_bvh_forward_kinematics` for one block of frames."""
     n_frames = values.shape[0]
     world_r = np.empty((len(nodes), n_frames, 3, 3))
     world_p = np.empty((len(nodes), n_frames, 3))
@@ -2254,12 +2144,7 @@ def read_wide_csv(path: str | os.PathLike, units: str | float | None = None, rat
         ``meta`` holds ``time_start_s``.
     """
     p = Path(path)
-    _check_readable(p)
-    _check_rate_override(rate_hz)
-    _unit_override(units)
-    text = _read_text(p)
-    if not text or text.isspace():
-        raise _fail(p, "file is empty")
+    text = _recording_text(p, rate_hz, units)
     comment_unit = None
     pos, line_no = 0, 0
     header_text = None

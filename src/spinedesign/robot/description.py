@@ -22,11 +22,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinedesign.kinematics.chain import Chain, Structure, forward, joint_positions
 from spinedesign.errors import DataError
-from spinedesign.recordings.readers import read_bounded
+from spinedesign.files.reading import read_bounded
 from spinedesign.files.names import check_file_names, check_model_names
 from spinedesign.study.problem import HardwareSpec
 
-#: The design.json layout these readers understand (see report.DESIGN_FORMAT_VERSION).
+#: The design.json layout: written by :mod:`spinedesign.outputs.record`, the only one these readers understand.
 FORMAT_VERSION = 2
 
 #: Slack for values that design.json rounds (angles to 1e-6 deg, lengths to 0.01 mm).

@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 
 from spinedesign.errors import DataError
-from spinedesign.recordings.readers import excerpt, read_bounded
+from spinedesign.files.reading import excerpt, read_bounded
 from spinedesign.study.problem import HardwareSpec
 from spinedesign.robot.description import RobotDesign, joint_speed
 
@@ -242,6 +242,13 @@ def structure_masses(robot: RobotDesign, catalog: Catalog, hw: HardwareSpec,
     masses.append(PointMass("head", hw.head_kg, n, top + direction * hw.head_offset_mm / 1000))
     masses.append(PointMass("arms", hw.arms_kg, n, top.copy()))
     return [m for m in masses if m.kg > 0]
+
+
+def payload_kg(robot: RobotDesign, hw: HardwareSpec) -> float:
+    """What the spine carries besides its own parts, kg: the head, the arms
+    and the skin along every link (the point masses of
+    :func:`structure_masses` that are not the structure)."""
+    return hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum())
 
 
 def _point_paths(robot: RobotDesign, q: np.ndarray, masses: list[PointMass]) -> np.ndarray:

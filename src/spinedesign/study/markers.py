@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spinedesign.errors import MarkerError
+from spinedesign.files.reading import EXCERPT_CHARS, excerpt
 from spinedesign.recordings.trial import Trial
 
 _PUNCT = "=(),"
@@ -36,7 +37,8 @@ class _Malformed(Exception):
     """A point string that does not follow the grammar (turned into a MarkerError)."""
 
 
-def parse_markers(spec: str | list[str] | tuple[str, ...], option: str = "--markers") -> tuple[SpinePoint, ...]:
+def parse_markers(spec: str | list[str] | tuple[str, ...],
+                  option: str = "problem.markers") -> tuple[SpinePoint, ...]:
     """Parse a marker spec (string or list of point strings), bottom to top.
 
     Raises MarkerError naming ``option`` on a malformed or duplicate entry.
@@ -44,31 +46,34 @@ def parse_markers(spec: str | list[str] | tuple[str, ...], option: str = "--mark
     try:
         items = _split(spec) if isinstance(spec, str) else [str(s).strip() for s in spec]
     except _Malformed:
-        raise MarkerError(f"{option}: cannot read {spec!r}; a double quote is not closed") from None
+        raise MarkerError(f"{option}: cannot read {spec!r}; a double quote is not closed",
+                          settings=(option,)) from None
     points = []
     for item in items:
         try:
             name, labels, is_mean = _parse_point(item)
         except _Malformed:
-            raise MarkerError(f"{option}: cannot read {item!r}; expected LABEL, mean(A,B) or NAME=mean(A,B)") from None
+            raise MarkerError(f"{option}: cannot read {item!r}; expected LABEL, mean(A,B) or NAME=mean(A,B)",
+                              settings=(option,)) from None
         if is_mean:
             if not labels:
-                raise MarkerError(f"{option}: {item!r} averages no markers")
+                raise MarkerError(f"{option}: {item!r} averages no markers", settings=(option,))
             if len(set(labels)) != len(labels):
-                raise MarkerError(f"{option}: {item!r} lists a marker twice")
+                raise MarkerError(f"{option}: {item!r} lists a marker twice", settings=(option,))
         name = name or (labels[0] if len(labels) == 1 else f"mean({','.join(labels)})")
         points.append(SpinePoint(name, labels))
     if len(points) < 2:
-        raise MarkerError(f"{option}: need at least 2 spine markers, bottom to top (got {len(points)})")
+        raise MarkerError(f"{option}: need at least 2 spine markers, bottom to top (got {len(points)})",
+                          settings=(option,))
     seen: set[str] = set()
     for p in points:
         if p.name in seen:
-            raise MarkerError(f"{option}: marker {p.name!r} appears twice")
+            raise MarkerError(f"{option}: marker {p.name!r} appears twice", settings=(option,))
         seen.add(p.name)
     used = [lab for p in points for lab in p.labels]
     dup = next((lab for lab in used if used.count(lab) > 1), None)
     if dup is not None:
-        raise MarkerError(f"{option}: recorded marker {dup!r} is used by two spine points")
+        raise MarkerError(f"{option}: recorded marker {dup!r} is used by two spine points", settings=(option,))
     return tuple(points)
 
 
@@ -176,8 +181,6 @@ def spine_positions(trial: Trial, points: tuple[SpinePoint, ...]) -> np.ndarray:
 
 def _list(labels: tuple[str, ...], most: int = 12) -> str:
     """At most ``most`` of a file's labels; a long or unprintable one as a short quoted excerpt."""
-    from spinedesign.recordings.readers import EXCERPT_CHARS, excerpt
-
     shown = ", ".join(lab if len(lab) <= EXCERPT_CHARS and lab.isprintable() else excerpt(lab)
                       for lab in labels[:most])
     return shown + (f", ... ({len(labels)} in all)" if len(labels) > most else "")

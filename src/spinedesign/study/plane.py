@@ -273,7 +273,7 @@ def _up_axis(recs: list[Recording], option: str, names: str) -> tuple[np.ndarray
     if hint is not None:
         return hint, "file", None
     raise ProblemError(f"{names}: cannot tell which lab axis is up ({data.describe()}); "
-                       "set plane.up (--up), e.g. +z")
+                       "set plane.up, e.g. +z", keys=("plane.up",))
 
 
 def _decide_person(axes: list[PlaneAxes], recs: list[list[Recording]], options: PlaneOptions) -> tuple[list[int], dict]:
@@ -309,8 +309,8 @@ def _decide_person(axes: list[PlaneAxes], recs: list[list[Recording]], options: 
         return list(align), report
     if decision.sign == 0:
         raise ProblemError(f"{names}: cannot tell which way the person faces: {decision.problem}; "
-                           f"set plane.forward (--forward) to the lab axis the person faces "
-                           f"(about {axis_name(axes[0].axis)} or {axis_name(-axes[0].axis)})")
+                           f"set plane.forward to the lab axis the person faces "
+                           f"(about {axis_name(axes[0].axis)} or {axis_name(-axes[0].axis)})", keys=("plane.forward",))
     for note in decision.notes:
         log.warning("%s: forward %s", names, note)
     return [decision.sign * s for s in align], report
@@ -382,8 +382,8 @@ def _align_groups(axes: list[PlaneAxes], xy: list[list[np.ndarray]], recs: list[
     if 0 in signs:
         names = ", ".join(recs[g][0].name for g, s in enumerate(signs) if s == 0)
         raise ProblemError(f"{names}: cannot tell whether these trials face the same way as {recs[0][0].name} "
-                           "(their rest shapes are nearly symmetric front to back); set plane.forward (--forward) "
-                           "or plane.per (--plane-per) to subject")
+                           "(their rest shapes are nearly symmetric front to back); set plane.forward "
+                           "or plane.per to subject", keys=("plane.forward", "plane.per"))
     return signs, "; ".join(how)
 
 

@@ -1,9 +1,10 @@
-"""A study: problem files, their validation, and the loaded, projected data.
+"""Problem files: the study as written (TOML), validated; every default stated here.
 
 A problem file (TOML) describes the trials, the spine markers, how to find
 the sagittal plane, the reference posture and the constraints; see the README
-for every key. :func:`load_study` turns it into a :class:`Study`: every trial
-read, in metres, projected to the sagittal plane and checked.
+for every key. :func:`~spinedesign.study.study.load_study` turns it into a :class:`Study`: every trial
+read, in metres, projected to the sagittal plane and checked (see
+:mod:`spinedesign.study.study`).
 """
 
 from __future__ import annotations
@@ -12,23 +13,15 @@ import logging
 import re
 import sys
 import unicodedata
-from dataclasses import dataclass, replace
 from pathlib import Path
 from collections.abc import Mapping
 from typing import Any, Literal
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from spinedesign.errors import DataError, ProblemError
-from spinedesign.files.names import check_study_names
-from spinedesign.kinematics.angles import FitData
-from spinedesign.modes.paper.search import Group
-from spinedesign.recordings.readers import RATE_RANGE_HZ, check_units, read_bounded, read_trial
-from spinedesign.study.markers import SpinePoint, parse_markers, spine_length, spine_positions
-from spinedesign.study.plane import (Planarity, PlaneAxes, PlaneOptions, Recording, SagittalFrame,
-                                     orient_frames, planarity, trial_axes)
-from spinedesign.recordings.trial import Trial
+from spinedesign.errors import ProblemError
+from spinedesign.recordings.readers import RATE_RANGE_HZ, check_units
+from spinedesign.files.reading import read_bounded
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -36,11 +29,6 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 log = logging.getLogger(__name__)
-
-#: A spine shorter or longer than this (bottom to top, along the markers) is
-#: taken as data in the wrong units.
-SPINE_LENGTH_RANGE_M = (0.10, 1.50)
-
 
 #: Largest problem file read, bytes: a problem lists trials, a few lines each.
 MAX_PROBLEM_BYTES = 4 * 1024 ** 2
@@ -196,6 +184,21 @@ class ProblemSpec(_Strict):
         return p if p.is_absolute() else Path(self.base_dir) / p
 
 
+def parse_joint_range(text: str, option: str = "constraints.joint_range_deg",
+                      whole: str | None = None) -> tuple[float, float]:
+    """A joint range typed as ``LO,HI`` (degrees, as typed; checked as a
+    setting by :class:`ConstraintSpec`). ``whole``: the text the range is
+    part of, for the message (a sweep's ``LO,HI;LO,HI``)."""
+    try:
+        lo, hi = (float(p) for p in str(text).replace(" ", "").split(","))
+    except ValueError:
+        raise ProblemError(f"{option} {whole if whole is not None else text!r}: expected LO,HI in degrees, "
+                           "e.g. constraints.joint_range_deg=-3,17"
+                           + (" (several separated by ;)" if whole is not None else ""),
+                           settings=(option, "constraints.joint_range_deg")) from None
+    return lo, hi
+
+
 def read_problem(path: str | Path) -> ProblemSpec:
     """Read and validate a problem file; relative paths in it are relative to
     the file. Raises ProblemError with one line naming the file and the key."""
@@ -249,325 +252,3 @@ def _flag_of(loc: str, flags: Mapping[str, str]) -> str | None:
     key = re.sub(r"(?<=^trials\.)\d+(?=\.)", "*", loc)
     holders = [dotted for dotted in flags if key == dotted or key.startswith(dotted + ".")]
     return flags[max(holders, key=len)] if holders else None
-
-
-@dataclass(frozen=True)
-class Constraints:
-    """Design constraints in SI units."""
-
-    max_joints: int
-    min_link_m: float
-    joint_lo_rad: float
-    joint_hi_rad: float
-    max_depth_m: float = 0.08
-    max_speed_rad_s: float | None = None
-
-    @classmethod
-    def from_spec(cls, spec: ConstraintSpec) -> "Constraints":
-        lo, hi = np.deg2rad(spec.joint_range_deg)
-        speed = None if spec.max_speed_deg_s is None else float(np.deg2rad(spec.max_speed_deg_s))
-        return cls(spec.max_joints, spec.min_link_mm / 1000.0, float(lo), float(hi), spec.max_depth_mm / 1000.0,
-                   speed)
-
-
-@dataclass(frozen=True)
-class LoadedTrial:
-    """A trial of the study, projected.
-
-    ``xy`` has shape (n_frames, M, 2), metres, x forward, y up, in the frame
-    of the base (origin at the bottom marker's reference position, or at the
-    bottom marker itself with a following base). NaN where missing.
-    """
-
-    name: str
-    subject: str
-    motion: str
-    path: Path
-    trial: Trial
-    xy: np.ndarray
-    frame: SagittalFrame
-
-
-@dataclass(frozen=True)
-class Study:
-    """A validated study, ready to fit."""
-
-    spec: ProblemSpec
-    points: tuple[SpinePoint, ...]
-    trials: tuple[LoadedTrial, ...]
-    frames: dict[str, SagittalFrame]  # per subject, trial or "study" (see PlaneSpec.per)
-    planarity: Planarity
-    references: dict[str, np.ndarray]  # per subject, (M, 2), m
-    constraints: Constraints
-    plane_per: dict[str, str]  # per subject: "subject", "trial" or "study" (plane.per = "auto" resolved)
-    base: "BaseChoice"
-
-    @property
-    def name(self) -> str:
-        return self.spec.name
-
-    def with_settings(self, spec: ProblemSpec) -> "Study":
-        """The same data under another problem's constraints, search and
-        hardware settings (its markers, trials, plane and reference must be
-        this study's)."""
-        data = ("markers", "trials", "plane", "reference", "base_dir")
-        if any(getattr(spec, k) != getattr(self.spec, k) for k in data):
-            raise ValueError("with_settings: the problem reads other data")
-        return replace(self, spec=spec, constraints=Constraints.from_spec(spec.constraints))
-
-    @property
-    def marker_names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self.points)
-
-    @property
-    def subjects(self) -> tuple[str, ...]:
-        return tuple(dict.fromkeys(t.subject for t in self.trials))
-
-    @property
-    def reference(self) -> np.ndarray:
-        """The robot's reference posture: the mean of the subjects', (M, 2), m."""
-        return np.mean(list(self.references.values()), axis=0)
-
-    def fit_data(self, subject: str | None = None) -> FitData:
-        """All frames (of one subject, if given) as one FitData."""
-        chosen = [t for t in self.trials if subject is None or t.subject == subject]
-        return FitData.from_trials([t.xy for t in chosen], [t.name for t in chosen])
-
-    def groups(self) -> list[Group]:
-        """One search group per subject: its frames and its reference posture."""
-        return [Group(s, self.fit_data(s), self.references[s]) for s in self.subjects]
-
-    def pooled(self) -> tuple[FitData, np.ndarray]:
-        """Every frame, subject by subject, as one FitData, and each frame's
-        subject index (into ``subjects``)."""
-        chosen = [t for s in self.subjects for t in self.trials if t.subject == s]
-        data = FitData.from_trials([t.xy for t in chosen], [t.name for t in chosen])
-        owner = np.concatenate([np.full(len(t.xy), self.subjects.index(t.subject)) for t in chosen])
-        return data, owner
-
-    @property
-    def rate_hz(self) -> float:
-        """The common sampling rate, Hz; ProblemError if the trials differ."""
-        rates = sorted({round(float(t.trial.rate_hz), 6) for t in self.trials})
-        if len(rates) > 1:
-            raise ProblemError(f"constraints.max_speed_deg_s: the trials have different rates {rates} Hz; "
-                               "resample them to one rate")
-        return rates[0]
-
-
-def load_study(spec: ProblemSpec) -> Study:
-    """Read every trial, project it to the sagittal plane and build the
-    reference posture. Raises a SpineDesignError naming the file, marker or
-    key on bad input."""
-    points = parse_markers(spec.markers, option="markers")
-    names, raws, spines = [], [], []
-    for ts in spec.trials:
-        path = spec.resolve(ts.file)
-        trial = read_trial(path, fmt=ts.format, units=ts.units, rate_hz=ts.rate_hz)
-        spine = spine_positions(trial, points)
-        _check_length(path, spine, points)
-        _check_duration(path, trial)
-        names.append(ts.name or path.stem)
-        raws.append(trial)
-        spines.append(spine)
-    check_study_names(names, [p.name for p in points])  # one file per trial, one model name per marker
-    static = None
-    if spec.reference.kind == "static":
-        spath = spec.resolve(spec.reference.static_file or "")
-        strial = read_trial(spath)
-        static = spine_positions(strial, points)
-        _check_length(spath, static, points)
-    options = PlaneOptions(spec.plane.up, spec.plane.forward, spec.plane.planarity_warn_mm)
-    recordings = [Recording(n, t, sp, rest_frames(spec.reference.rest_seconds, t.rate_hz)) for n, t, sp in zip(names, raws, spines)]
-    per, keys, frames = orient_recordings(recordings, [ts.subject for ts in spec.trials], spec.plane.per, options)
-    plan = planarity([frames[k] for k in keys], spines, tuple(p.name for p in points), options.planarity_warn_mm)
-    for row in plan.rows():
-        if row["out_of_plane_rms_mm"] > options.planarity_warn_mm:
-            log.warning("marker %s moves %.1f mm RMS out of the sagittal plane relative to %s (warn above %.0f mm): "
-                        "the motion is not planar", row["marker"], row["out_of_plane_rms_mm"], points[0].name,
-                        options.planarity_warn_mm)
-    base = resolve_base(spec.plane.base, recordings)
-    loaded = []
-    for ts, name, trial, spine, key in zip(spec.trials, names, raws, spines, keys):
-        xy = frames[key].project(spine)
-        if base.kind == "follow":
-            xy = xy - xy[:, :1]
-        loaded.append(LoadedTrial(name, ts.subject, ts.motion or name, spec.resolve(ts.file), trial, xy,
-                                  frames[key]))
-    static_key = keys[0]
-    references = {subj: _reference(spec, frames[static_key], [t for t in loaded if t.subject == subj], static,
-                                   base.kind)
-                  for subj in dict.fromkeys(t.subject for t in loaded)}
-    return Study(spec, points, tuple(loaded), frames, plan, references, Constraints.from_spec(spec.constraints),
-                 per, base)
-
-
-def orient_recordings(recordings: list[Recording], subjects: list[str], per_option: str,
-                      options: PlaneOptions) -> tuple[dict[str, str], list[str], dict[str, SagittalFrame]]:
-    """The sagittal frames of a study's recordings: how plane.per resolved
-    (per subject), each recording's plane key, and the frames by key."""
-    known: dict[int, PlaneAxes] = {}
-    per = resolve_plane_per(per_option, subjects, recordings, options, known)
-    keys = [_plane_key(per[subj], subj, r.name) for subj, r in zip(subjects, recordings)]
-    groups: dict[str, list[int]] = {}
-    for i, key in enumerate(keys):
-        groups.setdefault(key, []).append(i)
-    return per, keys, orient_frames(groups, _people(keys, subjects), recordings, options, known)
-
-
-#: The base follows the bottom marker when it travels further than this from
-#: its rest position (95th percentile over frames, in any trial), m. A seated
-#: person's sacrum marker moves a few millimetres with the skin; a standing
-#: bow or a lift moves the pelvis by tens of millimetres.
-BASE_TRAVEL_M = 0.030
-
-
-@dataclass(frozen=True)
-class BaseChoice:
-    """Whether the base is fixed in the lab or follows the bottom marker, and why."""
-
-    kind: Literal["fixed", "follow"]
-    source: Literal["given", "auto"]
-    travel_m: float  # the bottom marker's largest 95th-percentile travel from rest, m
-    trial: str  # the trial where it travels most
-
-    def to_dict(self) -> dict:
-        return {"kind": self.kind, "source": self.source, "bottom_travel_mm": round(self.travel_m * 1000, 1),
-                "threshold_mm": BASE_TRAVEL_M * 1000, "travels_most_in": self.trial}
-
-
-def resolve_base(option: str, recordings: list[Recording]) -> BaseChoice:
-    """The base setting, with "auto" decided by :data:`BASE_TRAVEL_M`."""
-    travel = [_bottom_travel(r) for r in recordings]
-    k = int(np.argmax(travel))
-    if option != "auto":
-        if option == "fixed" and travel[k] > 3 * BASE_TRAVEL_M:
-            log.warning("%s: the bottom marker travels %.0f mm from its rest position but the base is fixed; "
-                        "base = 'follow' (--base follow) may fit far better", recordings[k].name, travel[k] * 1000)
-        return BaseChoice(option, "given", travel[k], recordings[k].name)  # type: ignore[arg-type]
-    kind = "follow" if travel[k] > BASE_TRAVEL_M else "fixed"
-    return BaseChoice(kind, "auto", travel[k], recordings[k].name)
-
-
-def _bottom_travel(r: Recording) -> float:
-    bottom = r.spine[:, 0]
-    bottom = bottom[~np.isnan(bottom).any(axis=1)]
-    if not len(bottom):
-        return 0.0
-    rest = np.median(bottom[: max(1, r.rest_frames)], axis=0)
-    return float(np.percentile(np.linalg.norm(bottom - rest, axis=1), 95))
-
-
-#: Trials of one subject share a plane under plane.per = "auto" when their
-#: horizontal axes agree within this and their bottom markers rest within
-#: PLACEMENT_M of each other.
-PLACEMENT_DEG = 15.0
-PLACEMENT_M = 0.10
-
-
-def resolve_plane_per(option: str, subjects: list[str], recordings: list[Recording], options: PlaneOptions,
-                      known: dict[int, PlaneAxes] | None = None) -> dict[str, str]:
-    """Per subject, "subject", "trial" or "study"; "auto" gives "subject"
-    when the subject's trials share one placement in the lab, else "trial".
-    The single-trial axes it finds go into ``known`` (by recording index)."""
-    if option != "auto":
-        return {s: option for s in subjects}
-    known = {} if known is None else known
-    out = {}
-    for subj in dict.fromkeys(subjects):
-        mine = [i for i, s in enumerate(subjects) if s == subj]
-        if len(mine) > 1:
-            known.update({i: trial_axes(recordings[i], options) for i in mine})
-        out[subj] = "subject" if len(mine) == 1 or _one_placement([recordings[i] for i in mine],
-                                                                   [known[i] for i in mine]) else "trial"
-        if out[subj] == "trial":
-            log.info("subject %s: trials placed differently in the lab; one sagittal plane per trial", subj)
-    return out
-
-
-def _one_placement(recs: list[Recording], axes: list[PlaneAxes]) -> bool:
-    rests = [np.nanmedian(r.spine[: max(1, r.rest_frames), 0], axis=0) for r in recs]
-    for a, rest in zip(axes[1:], rests[1:]):
-        if not np.array_equal(a.up, axes[0].up):
-            return False
-        if np.degrees(np.arccos(min(1.0, abs(float(a.axis @ axes[0].axis))))) > PLACEMENT_DEG:
-            return False
-        horizontal = (rest - rests[0]) - ((rest - rests[0]) @ a.up) * a.up
-        if not np.isfinite(horizontal).all() or np.linalg.norm(horizontal) > PLACEMENT_M:
-            return False
-    return True
-
-
-def _people(keys: list[str], subjects: list[str]) -> list[list[str]]:
-    """Plane keys decided together: a subject's planes, merged where subjects
-    share a plane (plane.per = "study")."""
-    units: list[set[str]] = []
-    for subj in dict.fromkeys(subjects):
-        mine = {k for k, s in zip(keys, subjects) if s == subj}
-        for u in [u for u in units if u & mine]:
-            mine |= u
-            units.remove(u)
-        units.append(mine)
-    order = list(dict.fromkeys(keys))
-    return [sorted(u, key=order.index) for u in units]
-
-
-def rest_frames(rest_seconds: float, rate_hz: float) -> int:
-    """How many frames at a trial's start are its rest posture (at least one)."""
-    return max(1, int(round(rest_seconds * rate_hz)))
-
-
-def _plane_key(per: str, subject: str, trial: str) -> str:
-    return {"subject": subject, "trial": trial, "study": "study"}[per]
-
-
-def _check_length(path: Path, spine: np.ndarray, points: tuple[SpinePoint, ...]) -> None:
-    length = spine_length(spine)
-    lo, hi = SPINE_LENGTH_RANGE_M
-    if not np.isfinite(length):
-        raise DataError(f"{path}: no frame has two spine markers at once")
-    if not lo <= length <= hi:
-        raise DataError(
-            f"{path}: the spine is {length:.3g} m long from {points[0].name} to {points[-1].name}, "
-            f"outside {lo}-{hi} m; the file's units look wrong (set units = 'mm', 'cm' or 'm' for the trial)")
-
-
-#: A trial needs this many frames; one shorter than MIN_TRIAL_S is warned about.
-MIN_TRIAL_FRAMES = 10
-MIN_TRIAL_S = 1.0
-
-
-def _check_duration(path: Path, trial: Trial) -> None:
-    if trial.n_frames < MIN_TRIAL_FRAMES:
-        raise DataError(f"{path}: only {trial.n_frames} frame(s); a trial needs at least {MIN_TRIAL_FRAMES} "
-                        "to show any motion")
-    if trial.n_frames / trial.rate_hz < MIN_TRIAL_S:
-        log.warning("%s: only %.2f s long (%d frames at %g Hz); short trials say little about motion", path,
-                    trial.n_frames / trial.rate_hz, trial.n_frames, trial.rate_hz)
-
-
-def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial],
-               static: np.ndarray | None, base: str) -> np.ndarray:
-    """One subject's reference posture, shape (M, 2), in the base frame, from
-    its trials. A static trial (one for the study) is projected with the
-    first trial's plane."""
-    kind = spec.reference.kind
-    if kind == "static":
-        xy = frame.project(static)
-        if base == "follow":
-            xy = xy - xy[:, :1]
-        stack = xy
-    elif kind == "mean":
-        stack = np.concatenate([t.xy for t in trials])
-    else:
-        parts = []
-        for t in trials:
-            parts.append(t.xy[:rest_frames(spec.reference.rest_seconds, t.trial.rate_hz)])
-        stack = np.concatenate(parts)
-    observed = (~np.isnan(stack)).sum(axis=0)
-    ref = np.nansum(stack, axis=0) / np.maximum(observed, 1)
-    ref[observed == 0] = np.nan
-    if np.isnan(ref).any():
-        bad = [p.name for p, r in zip(parse_markers(spec.markers), ref) if np.isnan(r).any()]
-        raise DataError(f"reference ({kind}): marker {bad[0]!r} is missing in every reference frame")
-    return ref

@@ -8,21 +8,19 @@ import io
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from spinedesign.files.atomic import atomic_write_bytes  # noqa: E402
+from spinedesign.files.atomic import atomic_write_bytes
 
 _NOT_SETS = ("max_joints", "tolerance_pct")
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
+    """``fig`` as a PNG (no Software tag, so no matplotlib version in the bytes) at ``path``."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -48,14 +46,20 @@ def _label(row: pd.Series, cols: list[str]) -> str:
 
 
 def error_vs_joints(table: pd.DataFrame, axes: list[str], path: Path) -> Path:
+    """Write :func:`build_error_vs_joints` to ``path`` (PNG)."""
+    return _save(build_error_vs_joints(table, axes), path)
+
+
+def build_error_vs_joints(table: pd.DataFrame, axes: list[str]) -> Figure:
     """One line per constraint set (every swept setting but the joint count and
     tolerance): the best RMS at each joint count."""
     ok = table[table.status == "ok"]
     sets = [c for c in _columns(table, axes) if c not in _NOT_SETS]
     counts = _at_counts(table)
-    fig, ax = plt.subplots(figsize=(7.0, 4.6), dpi=110)
+    fig = Figure(figsize=(7.0, 4.6), dpi=110)
+    ax = fig.subplots()
     groups = ok.groupby(sets, sort=False, dropna=False) if sets else [((), ok)]
-    cmap = plt.get_cmap("viridis")
+    cmap = matplotlib.colormaps["viridis"]
     groups = list(groups)
     for k, (_, g) in enumerate(groups):
         widest = g.loc[g.filter(like="rms_mm_at_").notna().sum(axis=1).idxmax()]  # the most joint counts
@@ -70,10 +74,17 @@ def error_vs_joints(table: pd.DataFrame, axes: list[str], path: Path) -> Path:
         ax.legend(fontsize=6, ncol=2 if len(groups) > 6 else 1)
     ax.set_title("Error vs joint count, one line per constraint set", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def heatmap(table: pd.DataFrame, axes: list[str], path: Path) -> Path | None:
+    """Write :func:`build_heatmap` to ``path`` (PNG); None, writing nothing, if
+    fewer than two settings vary."""
+    fig = build_heatmap(table, axes)
+    return None if fig is None else _save(fig, path)
+
+
+def build_heatmap(table: pd.DataFrame, axes: list[str]) -> Figure | None:
     """The chosen design's RMS (and joint count) over the two swept settings
     with the most values; the others at their last value. None if fewer than
     two settings vary."""
@@ -98,7 +109,8 @@ def heatmap(table: pd.DataFrame, axes: list[str], path: Path) -> Path | None:
             text[i][j] = f"{int(r.n_joints)}j\n{r.rms_mm:.1f}"
         else:
             text[i][j] = r.status
-    fig, ax = plt.subplots(figsize=(1.1 * len(xs) + 2.5, 0.8 * len(ys) + 2.0), dpi=110)
+    fig = Figure(figsize=(1.1 * len(xs) + 2.5, 0.8 * len(ys) + 2.0), dpi=110)
+    ax = fig.subplots()
     im = ax.imshow(grid, cmap="viridis_r", aspect="auto", origin="lower")
     for i in range(len(ys)):
         for j in range(len(xs)):
@@ -113,7 +125,7 @@ def heatmap(table: pd.DataFrame, axes: list[str], path: Path) -> Path | None:
                       if c == "joint_lo_deg" else f"{c} = {view[c].iloc[-1]}" for c in others)
     ax.set_title("Chosen design (joints, RMS mm)" + (f"\n{fixed}" if fixed else ""), fontsize=9)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def pareto_front(points: np.ndarray) -> np.ndarray:
@@ -129,10 +141,16 @@ def pareto_front(points: np.ndarray) -> np.ndarray:
 
 
 def pareto(table: pd.DataFrame, path: Path) -> Path:
+    """Write :func:`build_pareto` to ``path`` (PNG)."""
+    return _save(build_pareto(table), path)
+
+
+def build_pareto(table: pd.DataFrame) -> Figure:
     """Error against joint count (every constraint set's best per count) and
     error against parts cost (every case's chosen design), fronts joined."""
     ok = table[table.status == "ok"]
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10.0, 4.2), dpi=110)
+    fig = Figure(figsize=(10.0, 4.2), dpi=110)
+    left, right = fig.subplots(1, 2)
     pts = np.array([(n, r[f"rms_mm_at_{n}"]) for _, r in ok.iterrows() for n in _at_counts(table)
                     if np.isfinite(r.get(f"rms_mm_at_{n}", np.nan))]).reshape(-1, 2)
     if len(pts):
@@ -159,7 +177,7 @@ def pareto(table: pd.DataFrame, path: Path) -> Path:
     right.legend(fontsize=7)
     fig.suptitle("Error against joints and cost", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def write_plots(out: Path, table: pd.DataFrame, axes: list[str]) -> list[Path]:

@@ -32,6 +32,7 @@ import logging
 import math
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -42,17 +43,19 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from spinedesign import __version__, interrupt
+from spinedesign import __version__, interrupt, pipeline
+from spinedesign.errors import InfeasibleError, ProblemError, SolverError, SpineDesignError, one_line
 from spinedesign.files.atomic import atomic_write_text
-from spinedesign.errors import InfeasibleError, ProblemError, SolverError, SpineDesignError
-from spinedesign.study.problem import ProblemSpec, problem_from_dict
 from spinedesign.files.transaction import OutputSet
+from spinedesign.modes import of as mode_of
+from spinedesign.modes.base import ModeResult
+from spinedesign.robot.description import RobotDesign
+from spinedesign.robot.sizing import Sizing, bom_lines, payload_kg
+from spinedesign.study.problem import ProblemSpec, parse_joint_range, problem_from_dict
+from spinedesign.study.study import Study, load_study
+from spinedesign.sweep import plots as sweep_plots
 
 #: Settings applied after the fit, so cases that differ only in them share a search.
-_POST_FIT = ("constraints.max_joints", "search.tolerance_pct")
-_POST_FIT_PAPER = _POST_FIT + ("constraints.min_link_mm",)
-
-
 # --------------------------------------------------------------------------- #
 # Axes and their values
 # --------------------------------------------------------------------------- #
@@ -78,13 +81,15 @@ MAX_CASES = 10_000
 
 def _too_many(option: str, text: str, count: float) -> ProblemError:
     shown = f"{count:.3g}" if count >= 1e6 else f"{int(count)}"
-    return ProblemError(f"{option} {text!r}: {shown} values; an axis takes at most {MAX_AXIS_VALUES}")
+    return ProblemError(f"{option} {text!r}: {shown} values; an axis takes at most {MAX_AXIS_VALUES}",
+                        settings=(option,))
 
 
 def parse_values(text: str, option: str, integer: bool = False) -> tuple:
     """``A..B`` (integers A to B), ``A:B:STEP`` (inclusive), ``x,y,z`` or one
     value, as numbers: finite, and at most :data:`MAX_AXIS_VALUES` of them
-    (counted before they are made)."""
+    (counted before they are made). ``option``: the setting, or where the
+    values were given, for messages."""
     text = str(text).strip()
     try:
         if ".." in text and integer:
@@ -95,7 +100,7 @@ def parse_values(text: str, option: str, integer: bool = False) -> tuple:
         elif ":" in text:
             a, b, step = (float(v) for v in text.split(":"))
             if not all(np.isfinite((a, b, step))):
-                raise ProblemError(f"{option} {text!r}: A, B and STEP must be finite numbers")
+                raise ProblemError(f"{option} {text!r}: A, B and STEP must be finite numbers", settings=(option,))
             if step <= 0 or b < a:
                 raise ValueError
             count = np.floor((b - a) / step + 1e-9) + 1
@@ -108,33 +113,25 @@ def parse_values(text: str, option: str, integer: bool = False) -> tuple:
                 raise _too_many(option, text, len(parts))
             values = tuple(float(v) for v in parts)
     except ValueError:
-        raise ProblemError(f"{option} {text!r}: expected A..B, A:B:STEP (inclusive) or a list x,y,z") from None
+        raise ProblemError(f"{option} {text!r}: expected A..B, A:B:STEP (inclusive) or a list x,y,z",
+                           settings=(option,)) from None
     if not all(np.isfinite(values)):
-        raise ProblemError(f"{option} {text!r}: every value must be a finite number")
+        raise ProblemError(f"{option} {text!r}: every value must be a finite number", settings=(option,))
     if integer:
         if any(v != int(v) for v in values):
-            raise ProblemError(f"{option} {text!r}: expected whole numbers")
+            raise ProblemError(f"{option} {text!r}: expected whole numbers", settings=(option,))
         values = tuple(int(v) for v in values)
     if not values:
-        raise ProblemError(f"{option} {text!r}: no values")
+        raise ProblemError(f"{option} {text!r}: no values", settings=(option,))
     return values
 
 
-def parse_ranges(text: str, option: str = "--joint-range") -> tuple:
+def parse_ranges(text: str, option: str = "constraints.joint_range_deg") -> tuple:
     """``LO,HI;LO,HI;...`` in degrees: finite, at most :data:`MAX_AXIS_VALUES` ranges."""
     parts = str(text).split(";")
     if len(parts) > MAX_AXIS_VALUES:
         raise _too_many(option, text, len(parts))
-    out = []
-    for part in parts:
-        try:
-            lo, hi = (float(v) for v in part.split(","))
-        except ValueError:
-            raise ProblemError(f"{option} {text!r}: expected LO,HI;LO,HI;... in degrees") from None
-        if not (np.isfinite(lo) and np.isfinite(hi)):
-            raise ProblemError(f"{option} {text!r}: every range must be finite numbers of degrees")
-        out.append([lo, hi])
-    return tuple(out)
+    return tuple(list(parse_joint_range(part, option, text)) for part in parts)
 
 
 #: The command line's sweep options and the problem keys they sweep.
@@ -255,7 +252,7 @@ def plan_units(cases: list[Case], share: bool = True) -> list[Unit]:
         if not share:
             groups[case.id] = [case]
             continue
-        shared = _POST_FIT_PAPER if case.raw["search"]["mode"] == "paper" else _POST_FIT
+        shared = mode_of(case.raw["search"]["mode"]).post_fit_keys
         key_raw = copy.deepcopy(case.raw)
         for key in shared:
             _set(key_raw, key, None)
@@ -279,9 +276,7 @@ _DATA_KEYS = ("markers", "trials", "plane", "reference", "base_dir")
 
 
 @lru_cache(maxsize=8)
-def _loaded(data_json: str):
-    from spinedesign.study.problem import load_study
-
+def _loaded(data_json: str) -> Study:
     return load_study(problem_from_dict(json.loads(data_json)))
 
 
@@ -324,15 +319,13 @@ def run_unit(payload: dict) -> list[dict]:
 
 
 def _run_unit(payload: dict) -> list[dict]:
-    from spinedesign import api
-
     t0 = time.perf_counter()
-    cases = payload["cases"]
+    cases, names = payload["cases"], payload.get("names", {})
     try:
         study = _study(problem_from_dict(payload["raw"]))
-        result, most = _search_unit(study)
+        result = _search_unit(study)
     except (SpineDesignError, SolverError) as exc:
-        return [_failure(c, exc, time.perf_counter() - t0) for c in cases]
+        return [_failure(c, exc, time.perf_counter() - t0, names=names) for c in cases]
     except Exception as exc:  # a bug must not stop the other cases; it is recorded with its type
         return [_failure(c, exc, time.perf_counter() - t0, unexpected=True) for c in cases]
     search_s = time.perf_counter() - t0
@@ -341,9 +334,9 @@ def _run_unit(payload: dict) -> list[dict]:
     for c in cases:
         t1 = time.perf_counter()
         try:
-            record = _finish_case(api, study, result, most, c, shared)
+            record = _finish_case(study, result, c, shared)
         except (SpineDesignError, SolverError) as exc:
-            record = _failure(c, exc, 0.0)
+            record = _failure(c, exc, 0.0, names=names)
         except Exception as exc:
             record = _failure(c, exc, 0.0, unexpected=True)
         record["seconds"] = {"unit_search": round(search_s, 3), "case": round(time.perf_counter() - t1, 3)}
@@ -351,70 +344,42 @@ def _run_unit(payload: dict) -> list[dict]:
     return out
 
 
-def _search_unit(study):
+def _search_unit(study: Study) -> ModeResult:
     """The unit's search at the most joints its constraints admit."""
-    from dataclasses import replace
-
-    from spinedesign import api
-    from spinedesign.modes.design.search import check_joint_count
-    from spinedesign.modes.paper.search import max_feasible_joints
-
     spec = study.spec
-    want = spec.constraints.max_joints
-    if spec.search.mode == "paper":
-        most = min(want, len(study.marker_names) - 1,
-                   max_feasible_joints(study.reference, spec.constraints.min_link_mm / 1000))
-    else:
-        options = api.design_options(study)
-        most = 0
-        for k in range(want, 0, -1):
-            try:
-                check_joint_count(study.reference, study.marker_names, replace(options, max_joints=k))
-                most = k
-                break
-            except InfeasibleError:
-                continue
+    most = mode_of(spec.search.mode).most_joints(study)
     if most < 1:
-        raise InfeasibleError(f"--min-link {spec.constraints.min_link_mm:g}: not even one joint fits")
+        raise InfeasibleError(f"constraints.min_link_mm {spec.constraints.min_link_mm:g}: not even one joint fits",
+                              settings=("constraints.min_link_mm",))
     searched = spec.model_copy(update={"constraints": spec.constraints.model_copy(update={"max_joints": most})})
-    return api.search_study(study.with_settings(searched)), most
+    return pipeline.search_study(study.with_settings(searched))
 
 
-def _finish_case(api, study, result, most: int, case: dict, shared: dict) -> dict:
-    from spinedesign.modes.design.search import DesignSearchResult, restrict
-    from spinedesign.modes.paper.search import rescore
-
+def _finish_case(study: Study, result: ModeResult, case: dict, shared: dict) -> dict:
     spec = problem_from_dict(case["raw"])
     mine = study.with_settings(spec)
-    if isinstance(result, DesignSearchResult):
-        if spec.constraints.max_joints > most:
-            from spinedesign.modes.design.search import check_joint_count
-            check_joint_count(mine.reference, mine.marker_names, api.design_options(mine))
-        r = restrict(result, spec.constraints.max_joints, spec.search.tolerance_pct / 100)
-    else:
-        r = rescore(result, mine.groups(), mine.marker_names, api.search_options(mine),
-                    shared.setdefault("verified", {}))
-    design = api.dimension(mine, r)
+    r = mode_of(spec.search.mode).restrict(result, mine, shared)
+    design = pipeline.dimension(mine, r)
     catalogs = shared.setdefault("catalogs", {})
     if spec.hardware.catalog not in catalogs:
-        catalogs[spec.hardware.catalog] = api.study_catalog(spec)
-    record, robot, sizing = api.finish(mine, r, design, catalogs[spec.hardware.catalog], allow_shortfall=True)
+        catalogs[spec.hardware.catalog] = pipeline.study_catalog(spec)
+    record, robot, sizing = pipeline.finish(mine, r, design, catalogs[spec.hardware.catalog], allow_shortfall=True)
     return {"id": case["id"], "params": case["params"], "status": "ok", "reason": "",
             "row": _row(record, robot, sizing), "version": __version__}
 
 
-def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = False) -> dict:
+def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = False,
+             names: dict[str, str] | None = None) -> dict:
+    """A failed case's record; its reason names the settings as ``names`` says (see :attr:`SweepOptions.names`)."""
     status = "infeasible" if isinstance(exc, InfeasibleError) else "failed"
-    reason = " ".join(str(exc).split())
+    reason = one_line(exc.shown(names or {}) if isinstance(exc, SpineDesignError) else exc)
     if unexpected:
         reason = f"{type(exc).__name__}: {reason}"
     return {"id": case["id"], "params": case["params"], "status": status, "reason": reason, "row": {},
             "version": __version__, "seconds": {"unit_search": round(seconds, 3), "case": 0.0}}
 
 
-def _row(record: dict, robot, sizing) -> dict:
-    from spinedesign.robot.sizing import bom_lines
-
+def _row(record: dict, robot: RobotDesign, sizing: Sizing) -> dict:
     lines = bom_lines(robot, sizing)
     hw = sizing.hardware
     row = {"joints": "+".join(record["joints"]), "n_joints": record["n_joints"], "rms_mm": record["rms_mm"],
@@ -423,7 +388,7 @@ def _row(record: dict, robot, sizing) -> dict:
            "active_constraints": ";".join(record.get("active_constraints", [])),
            "link_lengths_mm": json.dumps(record["link_lengths_mm"]),
            "mass_kg": round(float(lines["total_mass_kg"].sum()), 4),
-           "payload_kg": round(hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum()), 4),
+           "payload_kg": round(payload_kg(robot, hw), 4),
            "cost_eur": round(float(lines["total_cost_eur"].sum()), 2)}
     for n, best in sorted(record["best"].items(), key=lambda kv: int(kv[0])):
         row[f"rms_mm_at_{n}"] = best["rms_mm"]
@@ -434,8 +399,8 @@ def _row(record: dict, robot, sizing) -> dict:
 # --------------------------------------------------------------------------- #
 # Executors
 # --------------------------------------------------------------------------- #
-def _payload(unit: Unit, todo: list[Case]) -> dict:
-    return {"key": unit.key, "raw": unit.raw,
+def _payload(unit: Unit, todo: list[Case], names: dict[str, str]) -> dict:
+    return {"key": unit.key, "raw": unit.raw, "names": names,
             "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
 
 
@@ -478,7 +443,6 @@ def _die_with_parent(parent: int) -> None:
 
 def _local(payloads: list[dict], workers: int) -> Iterator[list[dict]]:
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     workers = min(workers, len(payloads))
     if workers == 1:  # no pool to start: the units run here, one after another
@@ -509,7 +473,8 @@ def _dask(payloads: list[dict], workers: int, address: str | None) -> Iterator[l
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
-        raise ProblemError("--executor dask needs dask.distributed (pip install 'dask[distributed]')") from None
+        raise ProblemError("sweep.executor dask needs dask.distributed (pip install 'dask[distributed]')",
+                           settings=("sweep.executor",)) from None
     cluster = None
     try:
         if address:
@@ -519,7 +484,7 @@ def _dask(payloads: list[dict], workers: int, address: str | None) -> Iterator[l
                                    host="127.0.0.1")
             client = Client(cluster)
     except OSError as exc:
-        raise ProblemError(f"--scheduler {address}: cannot connect ({exc})") from None
+        raise ProblemError(f"sweep.scheduler {address}: cannot connect ({exc})", settings=("sweep.scheduler",)) from None
     try:
         futures = [client.submit(run_unit, p, pure=False, key=f"spinedesign-unit-{p['key']}-{k}")
                    for k, p in enumerate(payloads)]
@@ -542,6 +507,10 @@ class SweepOptions:
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     scheduler: str | None = None  # tcp://HOST:PORT
     share: bool = True
+    #: How the caller names settings (setting name -> its name for it; the
+    #: command line: ``spinedesign.cli.FLAGS``) in the failed cases' stored
+    #: reasons, as in the messages it prints; empty: the setting names.
+    names: dict[str, str] = field(default_factory=dict, hash=False)
 
 
 @dataclass(frozen=True)
@@ -608,7 +577,7 @@ def _run_cases(cases: list[Case], units: list[Unit], records: dict[str, dict], s
     for unit in units:
         todo = [c for c in unit.cases if c.id not in records]
         if todo:
-            payloads.append(_payload(unit, todo))
+            payloads.append(_payload(unit, todo, dict(options.names)))
     done = len(records)
     if progress:
         progress(done, len(cases))
@@ -619,7 +588,7 @@ def _run_cases(cases: list[Case], units: list[Unit], records: dict[str, dict], s
     elif options.executor == "local":
         stream = _local(payloads, max(1, options.workers))
     else:
-        raise ProblemError(f"--executor {options.executor!r}: expected local or dask")
+        raise ProblemError(f"sweep.executor {options.executor!r}: expected local or dask", settings=("sweep.executor",))
     try:
         for batch in stream:
             with interrupt.deferred():  # a case record is stored whole, with its count
@@ -675,7 +644,6 @@ SWEEP_FILES = ("sweep.csv", "sweep.parquet", "sweep.json", "error_vs_joints.png"
 def render_sweep_outputs(folder: Path, cases: list[Case], table: pd.DataFrame, units: list[Unit], reused: int,
                          elapsed_s: float) -> None:
     """sweep.csv (and sweep.parquet with pyarrow), sweep.json and the plots, into ``folder``."""
-    from spinedesign.sweep import plots as sweep_plots
 
     (folder / "sweep.csv").write_text(table.to_csv(index=False), encoding="utf-8")
     try:

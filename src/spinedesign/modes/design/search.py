@@ -48,12 +48,13 @@ from typing import Callable
 
 import numpy as np
 
+from spinedesign.errors import InfeasibleError, ProblemError
+from spinedesign.kinematics.angles import fit_chains
 from spinedesign.kinematics.chain import Chain, Structure
+from spinedesign.modes.base import best_per_count, choose, subject_correlation
 from spinedesign.modes.design.fit import (Bands, DesignFit, DesignOptions, feasible_start, fit_design,
                                           link_feasible, start_chain)
-from spinedesign.errors import InfeasibleError, ProblemError
-from spinedesign.kinematics.angles import FitData
-from spinedesign.modes.paper.search import subject_correlation
+from spinedesign.study.fitdata import FitData
 
 log = logging.getLogger(__name__)
 
@@ -229,9 +230,10 @@ def check_joint_count(rest: np.ndarray, names: tuple[str, ...], options: DesignS
     if m < 2:
         raise ProblemError("markers: need at least 2 spine markers")
     if options.max_joints > m - 1:
-        raise InfeasibleError(f"--max-joints {options.max_joints}: {m} markers give only {m - 1} joint places")
+        raise InfeasibleError(f"constraints.max_joints {options.max_joints}: {m} markers give only {m - 1} joint "
+                              "places", settings=("constraints.max_joints",))
     if options.max_joints < 1:
-        raise InfeasibleError("--max-joints must be at least 1")
+        raise InfeasibleError("constraints.max_joints must be at least 1", settings=("constraints.max_joints",))
     # Joints sit in bands along the back, so n of them span at least (n - 1)
     # minimum links along it. Depth could add distance only by zig-zagging
     # the centres in and out of the body, which no spine does: refuse at once.
@@ -239,15 +241,18 @@ def check_joint_count(rest: np.ndarray, names: tuple[str, ...], options: DesignS
     fit = int(np.floor(length / options.design.min_link_m + 1e-9)) + 1 if options.design.min_link_m > 0 else m - 1
     if options.max_joints > fit:
         raise InfeasibleError(
-            f"--max-joints {options.max_joints} with --min-link {options.design.min_link_m * 1000:g} mm: the back is "
+            f"constraints.max_joints {options.max_joints} with constraints.min_link_mm "
+            f"{options.design.min_link_m * 1000:g} mm: the back is "
             f"{length * 1000:.0f} mm from {names[0]} to {names[-1]}, room for at most {fit} joints that far apart "
-            "along it")
+            "along it", settings=("constraints.max_joints", "constraints.min_link_mm"))
     if not any(link_feasible(Structure(m, s), rest, options.design)
                for s in combinations(range(1, m), options.max_joints)):
         length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())
         raise InfeasibleError(
-            f"--max-joints {options.max_joints} with --min-link {options.design.min_link_m * 1000:g} mm: the back is "
-            f"{length * 1000:.0f} mm from {names[0]} to {names[-1]}; no {options.max_joints} joints fit that far apart")
+            f"constraints.max_joints {options.max_joints} with constraints.min_link_mm "
+            f"{options.design.min_link_m * 1000:g} mm: the back is "
+            f"{length * 1000:.0f} mm from {names[0]} to {names[-1]}; no {options.max_joints} joints fit that far apart",
+            settings=("constraints.max_joints", "constraints.min_link_mm"))
 
 
 def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[str, ...], rest: np.ndarray,
@@ -269,7 +274,7 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
     names : tuple[str, ...]
         Marker names, bottom to top.
     structures : tuple[Structure, ...], optional
-        Fit only these (``--joints``) instead of searching.
+        Fit only these (``search.joints``) instead of searching.
     rate_hz : float, optional
         The sampling rate, for a maximum joint speed.
     """
@@ -282,8 +287,8 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
         options = replace(options, exhaustive=True)
         for s in structures:
             if not link_feasible(s, rest, options.design):
-                raise InfeasibleError(f"--joints {s.label(names)}: no centres in the bands are "
-                                      f"{options.design.min_link_m * 1000:g} mm apart")
+                raise InfeasibleError(f"search.joints {s.label(names)}: no centres in the bands are "
+                                      f"{options.design.min_link_m * 1000:g} mm apart", settings=("search.joints",))
     else:
         check_joint_count(rest, names, options)
         per_count = [[Structure(m, s) for s in combinations(range(1, m), n)]
@@ -305,7 +310,7 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
     scores = [_as_best(s, best) for s in scores]
     if not best:
         raise InfeasibleError("no structure meets the constraints")
-    chosen = choose(best, options.tolerance)
+    chosen = choose(best, options.tolerance, _key)
     return DesignSearchResult(tuple(scores), best, chosen, options, time.perf_counter() - t0, rest, subjects)
 
 
@@ -365,15 +370,12 @@ def screening_errors(structures: list[Structure], data: FitData, rest: np.ndarra
     """Each structure's SSE per sample with fixed geometry (rest shape,
     centres mid-band) on evenly spaced frames: the paper-mode solver, all
     structures of a joint count in one batch. A ranking, not a bound."""
-    from spinedesign.kinematics.chain import Chain
-    from spinedesign.kinematics.angles import fit_chains
-
     if not structures:
         return np.zeros(0)
     step = max(1, data.n_frames // options.screen_frames)
     sub = data.subset(np.arange(0, data.n_frames, step))
     n = structures[0].n_joints
-    lo, hi = np.full(n, options.design.joint_lo_rad), np.full(n, options.design.joint_hi_rad)
+    lo, hi = options.design.constraints.joint_bounds(n)
     chains = [start_chain(s, rest, options.design, 0.5, 0.5) for s in structures]
     out = []
     for k in range(0, len(chains), 512):  # bounded memory
@@ -392,6 +394,11 @@ def subject_errors(fit: DesignFit, data: FitData, subject_of_frame: np.ndarray, 
             for k, name in enumerate(subjects)}
 
 
+def _key(score: DesignScore) -> float:
+    """What the choice of joint count compares: the search key (m^2)."""
+    return score.key_m2
+
+
 def _as_best(score: DesignScore, best: dict[int, DesignScore]) -> DesignScore:
     """The best-of-its-count version of a score (with its ties and
     verification), or the score itself."""
@@ -400,16 +407,12 @@ def _as_best(score: DesignScore, best: dict[int, DesignScore]) -> DesignScore:
 
 
 def _best_per_count(scores: list[DesignScore], tie_tolerance: float) -> dict[int, DesignScore]:
-    best: dict[int, DesignScore] = {}
-    for n in sorted({s.n_joints for s in scores}):
-        fitted = [s for s in scores if s.n_joints == n and s.status == "fitted"]
-        if not fitted:
-            continue
-        low = min(s.key_m2 for s in fitted)
-        tied = [s for s in fitted if s.key_m2 <= low * (1 + tie_tolerance)]
-        pick = max(tied, key=lambda s: s.structure.starts)
-        best[n] = replace(pick, tied_with=tuple(s.label for s in tied if s is not pick))
-    return best
+    """The best fitted structure per joint count, ranked by :func:`search_key`;
+    a tie goes to the largest link starts and lists the others."""
+    best = best_per_count(scores, lambda s: s.key_m2 if s.status == "fitted" else None, tie_tolerance,
+                          lambda tied: max(tied, key=lambda s: s.structure.starts))
+    return {n: replace(pick, tied_with=tuple(s.label for s in tied if s is not pick))
+            for n, (pick, tied) in best.items()}
 
 
 def restrict(result: DesignSearchResult, max_joints: int, tolerance: float) -> DesignSearchResult:
@@ -421,18 +424,8 @@ def restrict(result: DesignSearchResult, max_joints: int, tolerance: float) -> D
         raise InfeasibleError("no structure meets the constraints")
     options = replace(result.options, max_joints=max_joints, tolerance=tolerance)
     scores = tuple(s for s in result.scores if s.n_joints <= max_joints)
-    return replace(result, scores=scores, best=best, chosen=choose(best, tolerance), options=options,
+    return replace(result, scores=scores, best=best, chosen=choose(best, tolerance, _key), options=options,
                    per_subject={})
-
-
-def choose(best: dict[int, DesignScore], tolerance: float) -> DesignScore:
-    """The fewest joints whose best RMS is within ``tolerance`` of the best RMS
-    at the largest joint count searched."""
-    top = best[max(best)]
-    for n in sorted(best):
-        if best[n].key_m2 <= top.key_m2 * (1.0 + tolerance) ** 2:  # RMS within tolerance
-            return best[n]
-    return top
 
 
 def verify_score(score: DesignScore, data: FitData, subject_of_frame, subjects, rest: np.ndarray,

@@ -21,23 +21,23 @@ import numpy as np
 
 from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.errors import InfeasibleError, ProblemError
-from spinedesign.kinematics.angles import (ErrorSummary, FitData, FitResult, GroupRotations, SolverOptions,
-                                           fit_chains)
+from spinedesign.modes.base import best_per_count, choose, subject_correlation
+from spinedesign.kinematics.angles import ErrorSummary, FitResult, GroupRotations, SolverOptions, fit_chains
+from spinedesign.study.fitdata import Group
+from spinedesign.study.settings import Constraints
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class SearchOptions:
-    """What to search, in SI units.
+    """What to search.
 
     Attributes
     ----------
-    max_joints : int
-    min_link_m : float
-        Minimum distance between consecutive joint centres (reference posture).
-    joint_lo_rad, joint_hi_rad : float
-        Joint range, forward-positive, relative to the lower link.
+    constraints : Constraints
+        Joint count, minimum link (between consecutive joint centres in the
+        reference posture) and joint range, SI units.
     tolerance : float
         Choose the fewest joints whose best RMS is within this fraction of the
         best RMS at ``max_joints``.
@@ -52,33 +52,19 @@ class SearchOptions:
     solver : SolverOptions
     """
 
-    max_joints: int = 4
-    min_link_m: float = 0.1
-    joint_lo_rad: float = float(np.deg2rad(-3.0))
-    joint_hi_rad: float = float(np.deg2rad(17.0))
+    constraints: Constraints = field(default_factory=Constraints)
     tolerance: float = 0.10
     verify_best: bool = True
     verify_margin: float = 0.05
     solver: SolverOptions = field(default_factory=SolverOptions)
 
+    @property
+    def max_joints(self) -> int:
+        return self.constraints.max_joints
 
-@dataclass(frozen=True)
-class Group:
-    """Frames that share one reference posture: usually one subject's trials.
-
-    Attributes
-    ----------
-    name : str
-    data : FitData
-        The group's frames, sagittal, metres.
-    reference : np.ndarray
-        The group's reference posture, shape (M, 2), metres: in the paper's
-        model every link is a rigid copy of it.
-    """
-
-    name: str
-    data: FitData
-    reference: np.ndarray
+    @property
+    def min_link_m(self) -> float:
+        return self.constraints.min_link_m
 
 
 @dataclass(frozen=True)
@@ -149,24 +135,6 @@ class SearchResult:
         return subject_correlation(self.groups, [s.subject_mse_m2 for s in self.scores])
 
 
-def subject_correlation(subjects: tuple[str, ...], errors: list[dict[str, float]]) -> dict | None:
-    """Pearson and Spearman correlation between the first two subjects' errors
-    over structures (``errors``: per structure, subject -> MSE), as in the
-    paper's Fig. 8b; None with fewer than 2 subjects or 3 finite pairs."""
-    subjects = list(subjects)
-    if len(subjects) < 2 or len(errors) < 3:
-        return None
-    a = np.array([e[subjects[0]] for e in errors])
-    b = np.array([e[subjects[1]] for e in errors])
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 3:
-        return None
-    rank = lambda x: np.argsort(np.argsort(x))  # noqa: E731 - ties are rare in continuous errors
-    return {"subjects": subjects[:2], "n_structures": int(ok.sum()),
-            "pearson": float(np.corrcoef(a[ok], b[ok])[0, 1]),
-            "spearman": float(np.corrcoef(rank(a[ok]), rank(b[ok]))[0, 1])}
-
-
 def joint_spacing(reference: np.ndarray, sites: tuple[int, ...]) -> float:
     """Shortest distance between consecutive joint sites, metres (inf for one joint)."""
     if len(sites) < 2:
@@ -194,14 +162,15 @@ def check_feasible(reference: np.ndarray, names: tuple[str, ...], options: Searc
         raise ProblemError("markers: need at least 2 spine markers")
     if options.max_joints > len(reference) - 1:
         raise InfeasibleError(
-            f"--max-joints {options.max_joints}: {len(reference)} markers give only {len(reference) - 1} joint sites")
+            f"constraints.max_joints {options.max_joints}: {len(reference)} markers give only {len(reference) - 1} "
+            "joint sites", settings=("constraints.max_joints",))
     most = max_feasible_joints(reference, options.min_link_m)
     if options.max_joints > most:
         length = float(np.linalg.norm(np.diff(reference, axis=0), axis=1).sum())
         raise InfeasibleError(
-            f"--max-joints {options.max_joints} with --min-link {options.min_link_m * 1000:g} mm: the back is "
-            f"{length * 1000:.0f} mm from {names[0]} to {names[-1]} and fits at most {most} joint(s) "
-            f"{options.min_link_m * 1000:g} mm apart")
+            f"constraints.max_joints {options.max_joints} with constraints.min_link_mm {options.min_link_m * 1000:g} "
+            f"mm: the back is {length * 1000:.0f} mm from {names[0]} to {names[-1]} and fits at most {most} joint(s) "
+            f"{options.min_link_m * 1000:g} mm apart", settings=("constraints.max_joints", "constraints.min_link_mm"))
     return most
 
 
@@ -234,7 +203,7 @@ def search_structures(groups: list[Group], names: tuple[str, ...], options: Sear
     scores: list[StructureScore] = []
     for structures in counts:
         n = structures[0].n_joints
-        lo, hi = np.full(n, options.joint_lo_rad), np.full(n, options.joint_hi_rad)
+        lo, hi = options.constraints.joint_bounds(n)
         per_group = [fit_chains([Chain.paper(s, g.reference) for s in structures], g.data, lo, hi, options.solver,
                                 rotations=rot) for g, rot in zip(groups, rotations)]
         for k, structure in enumerate(structures):
@@ -250,7 +219,7 @@ def search_structures(groups: list[Group], names: tuple[str, ...], options: Sear
         verified = {s.structure: _verified(s, groups, names, reference, options) for s in contenders}
         scores = [verified.get(s.structure, s) for s in scores]
         best = _best_per_count(scores)
-    chosen = choose_design(best, options.tolerance)
+    chosen = choose(best, options.tolerance, lambda s: s.fit.mse_m2)
     return SearchResult(tuple(scores), best, chosen, options, time.perf_counter() - start, most, reference,
                         tuple(g.name for g in groups))
 
@@ -265,20 +234,15 @@ def _score(structure: Structure, parts: tuple[FitResult, ...], groups: list[Grou
 
 
 def _best_per_count(scores: list[StructureScore]) -> dict[int, StructureScore]:
-    best: dict[int, StructureScore] = {}
-    for s in scores:
-        if not s.feasible:
-            continue
-        cur = best.get(s.n_joints)
-        # Ties (to rounding) go to the structure listed first: lowest sites.
-        if cur is None or s.fit.sse_m2 < cur.fit.sse_m2 * (1 - 1e-12):
-            best[s.n_joints] = s
-    return best
+    """The feasible structure of lowest error per joint count; ties (to
+    rounding) go to the structure listed first: the lowest sites."""
+    best = best_per_count(scores, lambda s: s.fit.sse_m2 if s.feasible else None, 1e-12, lambda tied: tied[0])
+    return {n: pick for n, (pick, _) in best.items()}
 
 
 def _verified(score: StructureScore, groups: list[Group], names, reference, options: SearchOptions) -> StructureScore:
     n = score.n_joints
-    lo, hi = np.full(n, options.joint_lo_rad), np.full(n, options.joint_hi_rad)
+    lo, hi = options.constraints.joint_bounds(n)
     parts = tuple(fit_chains([part.chain], g.data, lo, hi, options.solver, multistart=True)[0]
                   for part, g in zip(score.fit.parts, groups))
     fit = PooledFit(parts)
@@ -311,16 +275,6 @@ def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
         verified = {s.structure: s if s.verified else cache[s.structure] for s in contenders}
         scores = [verified.get(s.structure, s) for s in scores]
         best = _best_per_count(scores)
-    chosen = choose_design(best, options.tolerance)
+    chosen = choose(best, options.tolerance, lambda s: s.fit.mse_m2)
     return SearchResult(tuple(scores), best, chosen, options, result.elapsed_s, most, result.reference,
                         result.groups)
-
-
-def choose_design(best: dict[int, StructureScore], tolerance: float) -> StructureScore:
-    """The fewest joints whose best RMS is within ``tolerance`` of the best RMS
-    at the largest joint count searched."""
-    top = best[max(best)]
-    for n in sorted(best):
-        if best[n].fit.rms_m <= top.fit.rms_m * (1.0 + tolerance):
-            return best[n]
-    return top

@@ -17,16 +17,20 @@ import pandas as pd
 import pytest
 
 from _cli import one_line_error, run
+from spinedesign.pipeline import sized
 from spinedesign.errors import DataError, SizingError
 from spinedesign.outputs.exports import EXPORT_FILES
 from spinedesign.robot.sizing import (PointMass, cylinder_forces_n, default_catalog_path, gravity_torque,
                                       load_catalog, size_robot, trial_speeds)
 from spinedesign.recordings.readers import write_trc
-from spinedesign.study.problem import load_study, problem_from_dict
+from spinedesign.study.problem import problem_from_dict
+from spinedesign.study.study import load_study
 from spinedesign.recordings.trial import Trial
 from spinedesign.robot.description import load_design
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+pytestmark = pytest.mark.slow  # nearly every test uses the bundled study's designs (conftest: made, paper_made)
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +132,6 @@ def test_a_weak_catalogue_is_a_clear_shortfall(robot, tmp_path, capsys, made):
     path = tmp_path / "weak.csv"
     weak.to_csv(path, index=False)
     with pytest.raises(SizingError, match=r"joint J\d \(above \w+\): needs .* N m of (flexion|extension) torque"):
-        from spinedesign.api import sized
         sized(robot, load_catalog(path), allow_shortfall=False)
     out = tmp_path / "o"
     code, _, err = run(["export", "bom", made / "design.json", "--catalog", path, "--out", out], capsys)
@@ -189,7 +192,7 @@ def test_bom_lines_and_workbook_agree(robot, sizing, made):
 # Robot descriptions, loaded by their real clients
 # --------------------------------------------------------------------------- #
 def test_urdf_markers_match_the_design_kinematics(robot, sizing, made, sample_q):
-    yourdfpy = pytest.importorskip("yourdfpy")
+    import yourdfpy
     urdf = yourdfpy.URDF.load(str(made / "robot.urdf"))
     expected = robot.marker_positions(sample_q)
     for t, q in enumerate(sample_q):
@@ -207,7 +210,7 @@ def test_urdf_markers_match_the_design_kinematics(robot, sizing, made, sample_q)
 
 
 def test_mjcf_sites_and_gravity_match_the_design(robot, sizing, made, sample_q):
-    mujoco = pytest.importorskip("mujoco")
+    import mujoco
     model = mujoco.MjModel.from_xml_path(str(made / "robot.xml"))
     data = mujoco.MjData(model)
     assert model.nq == robot.n_joints and model.nsite == len(robot.marker_names) and model.nu == robot.n_joints
@@ -435,11 +438,11 @@ def test_spec_html_is_self_contained(made):
 
 
 def test_spec_html_renders_in_headless_chromium(made, tmp_path):
+    from playwright import sync_api  # a test dependency: a broken install fails even without the browser
     if CHROMIUM is None:
         if os.environ.get("SPINEDESIGN_REQUIRE_BROWSER"):
             pytest.fail("chromium is not installed but SPINEDESIGN_REQUIRE_BROWSER is set")
         pytest.skip("Debian's chromium is not installed (.ci/run installs it)")
-    from playwright import sync_api
     requests = []
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=[

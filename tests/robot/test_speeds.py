@@ -130,6 +130,7 @@ def planted_design(tmp_path_factory):
     return out, truth, pl
 
 
+@pytest.mark.slow
 def test_planted_peak_speeds_in_the_sizing_and_spec_are_the_true_ones(planted_design):
     out, truth, _ = planted_design
     robot = load_design(out / "design.json")
@@ -158,6 +159,7 @@ def test_planted_peak_speeds_in_the_sizing_and_spec_are_the_true_ones(planted_de
     assert "Joint speeds:" in (out / "spec.html").read_text()
 
 
+@pytest.mark.slow
 def test_trials_are_filtered_separately(planted_design):
     """A step between two trials is not a motion: no speed spike at the boundary."""
     out, _, _ = planted_design
@@ -174,6 +176,7 @@ def test_trials_are_filtered_separately(planted_design):
     assert np.rad2deg(np.abs(across).max()) > 30
 
 
+@pytest.mark.slow
 def test_the_cut_off_setting_round_trips_and_drives_the_sizing(planted_design, tmp_path):
     out, _, _ = planted_design
     raw = json.loads((out / "design.json").read_text())
@@ -218,6 +221,7 @@ def test_the_cut_off_setting_round_trips_and_drives_the_sizing(planted_design, t
         [s.peak_speed_rad_s for s in size_robot(three).joints])
 
 
+@pytest.mark.slow
 def test_the_sheet_states_the_exceptions_to_the_rule(planted_design):
     out, _, _ = planted_design
     raw = json.loads((out / "design.json").read_text())

@@ -7,12 +7,14 @@ import json
 import numpy as np
 import pytest
 
+from spinedesign.study.settings import Constraints
 from spinedesign.kinematics.chain import Structure
 from spinedesign.modes.design.fit import (Bands, DesignOptions, _Model, dense_qp,
                                           design_violations_of_centres, feasible_centres, fit_design,
                                           frame_residual, start_chain)
 from spinedesign.modes.design.search import DesignSearchOptions, GroupBounds, search_designs
-from spinedesign.kinematics.angles import FitData, fit_chains
+from spinedesign.kinematics.angles import fit_chains
+from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import planted_chain
 
 
@@ -127,6 +129,7 @@ def test_assembled_lagrangian_hessian_equals_casadi_hessian(smooth):
     np.testing.assert_allclose(b, a, atol=1e-9 * np.abs(a).max())
 
 
+@pytest.mark.slow
 def test_worst_trial_objective_lowers_the_worst_trial(deep):
     pl, data = deep
     s = Structure(9, (1, 5))  # a wrong structure: the trials' errors differ
@@ -140,7 +143,7 @@ def test_worst_trial_objective_lowers_the_worst_trial(deep):
 
 def test_min_link_is_met_when_active(deep):
     pl, data = deep
-    opts = DesignOptions(min_link_m=0.17)  # the planted joints are 165 mm apart
+    opts = DesignOptions(Constraints(min_link_m=0.17))  # the planted joints are 165 mm apart
     s = Structure(9, (1, 4, 7))
     fit = fit_design(s, data, pl.chain.shape, opts)
     gaps = np.linalg.norm(np.diff(fit.chain.centres, axis=0), axis=1)
@@ -153,7 +156,7 @@ def test_max_speed_and_smoothness_use_ipopt_and_hold(deep):
     sub = data.subset(np.arange(0, data.n_frames, 3))
     s = Structure(9, (1, 4, 7))
     limit = np.deg2rad(20.0)
-    fit = fit_design(s, sub, pl.chain.shape, DesignOptions(max_speed_rad_s=limit), rate_hz=40.0)
+    fit = fit_design(s, sub, pl.chain.shape, DesignOptions(Constraints(max_speed_rad_s=limit)), rate_hz=40.0)
     same = sub.trial_of_frame[1:] == sub.trial_of_frame[:-1]
     assert fit.solver == "ipopt"
     assert (np.abs(np.diff(fit.q, axis=0))[same] * 40.0).max() <= limit * (1 + 1e-6)
@@ -167,7 +170,7 @@ def test_feasible_placement_and_bands():
     pl = planted_chain(9, (0, 3, 6), duration_s=0.5)
     rest = pl.chain.shape
     s = Structure(9, (1, 2, 3))  # bands 55 mm apart, 10 mm deep: no two centres 100 mm apart
-    shallow = DesignOptions(max_depth_m=0.01)
+    shallow = DesignOptions(Constraints(max_depth_m=0.01))
     assert feasible_centres(s, rest, shallow, start_chain(s, rest, shallow, 0.5, 0.5).centres) is None
     opts = DesignOptions()
     s = Structure(9, (1, 3, 5))
@@ -177,6 +180,7 @@ def test_feasible_placement_and_bands():
     assert np.all(depth >= -1e-12) and np.all(depth <= 0.08 + 1e-12)
 
 
+@pytest.mark.slow
 def test_procrustes_bound_is_below_every_fit(deep):
     pl, data = deep
     bounds = GroupBounds(data)
@@ -186,14 +190,15 @@ def test_procrustes_bound_is_below_every_fit(deep):
         assert bounds.structure(s) <= fit.sse_m2
 
 
+@pytest.mark.slow
 def test_search_equals_exhaustive_enumeration():
     pl = planted_chain(7, (0, 3), depth_m=0.03, along=0.5, noise_m=0.001, duration_s=1.0, seed=2)
     data = FitData(pl.xy, pl.trial_of_frame, pl.motions)
     owner = np.zeros(data.n_frames, int)
-    opts = DesignSearchOptions(max_joints=3, design=DesignOptions(min_link_m=0.08))
+    opts = DesignSearchOptions(max_joints=3, design=DesignOptions(Constraints(min_link_m=0.08)))
     fast = search_designs(data, owner, ("s",), pl.chain.shape, pl.names, opts)
     full = search_designs(data, owner, ("s",), pl.chain.shape, pl.names, DesignSearchOptions(
-        max_joints=3, design=DesignOptions(min_link_m=0.08), exhaustive=True))
+        max_joints=3, design=DesignOptions(Constraints(min_link_m=0.08)), exhaustive=True))
     assert fast.n_fitted < full.n_fitted
     for n in full.best:
         assert fast.best[n].structure == full.best[n].structure
@@ -206,6 +211,7 @@ def test_search_equals_exhaustive_enumeration():
             assert by[s.structure].sse_m2 > fast.best[s.n_joints].sse_m2
 
 
+@pytest.mark.slow
 def test_missing_data_keeps_structure_and_error(deep):
     pl, data = deep
     rng = np.random.default_rng(5)
@@ -221,6 +227,7 @@ def test_missing_data_keeps_structure_and_error(deep):
     assert b.best[3].fit.rms_m == pytest.approx(a.best[3].fit.rms_m, rel=0.10)
 
 
+@pytest.mark.slow
 def test_verify_finds_no_better_restart(deep):
     pl, data = deep
     sub = data.subset(np.arange(0, data.n_frames, 2))
@@ -231,6 +238,7 @@ def test_verify_finds_no_better_restart(deep):
         assert score.verification.gap <= 1e-6
 
 
+@pytest.mark.slow
 def test_25_markers_find_the_planted_four_joints():
     pl = planted_chain(25, (2, 8, 14, 20), spacing_m=0.019, depth_m=0.04, along=0.5, noise_m=0.001,
                        n_frames=2000, seed=0)
@@ -242,6 +250,7 @@ def test_25_markers_find_the_planted_four_joints():
     assert res.n_fitted < 50
 
 
+@pytest.mark.slow
 def test_cli_design_mode_outputs_and_joints(tmp_path, capsys):
     import pandas as pd
 
@@ -269,6 +278,7 @@ def test_cli_design_mode_outputs_and_joints(tmp_path, capsys):
     assert not bad.exists()
 
 
+@pytest.mark.slow
 def test_cli_verify_and_per_subject(tmp_path, capsys):
     from spinedesign.cli import main
 
@@ -285,6 +295,7 @@ def test_cli_verify_and_per_subject(tmp_path, capsys):
     assert code == 2 and "--mode design" in err
 
 
+@pytest.mark.slow
 def test_joints_on_marker_sites_tie_and_the_documented_rule_picks_the_paper_structure():
     """Joints exactly on markers 0, 3 and 6: the marker on a joint fits equally
     well on either link, so neighbouring structures tie; the tie goes to the

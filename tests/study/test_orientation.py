@@ -7,19 +7,20 @@ import json
 from pathlib import Path
 
 import numpy as np
+from _paths import SHARED
 import pytest
 
 from spinedesign.study import orientation
 from spinedesign.recordings.readers import read_trial, write_trc
 from spinedesign.study.markers import parse_markers, spine_positions
 from spinedesign.study.plane import PlaneOptions, Recording
-from spinedesign.study.problem import orient_recordings
+from spinedesign.study.study import orient_recordings
 from spinedesign.synthetic.planted import planted_chain
 from spinedesign.recordings.trial import Trial
 
 from _cli import one_line_error, run
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = SHARED
 TP = DATA / "third-party-samples"
 MILLARD = DATA / "millard2017-stoop" / "VUA2UHEI" / "3D"
 NAMES = ",".join(f"M{i}" for i in range(9))
@@ -178,6 +179,7 @@ def planted_files(tmp_path_factory):
 
 
 @pytest.mark.parametrize("mode", ["paper", "design"])
+@pytest.mark.slow
 def test_planted_study_as_files_equals_one_plane_per_study(planted_files, mode, tmp_path, capsys):
     pl, paths, problem = planted_files
     common = ["--mode", mode, "--max-joints", "3", "--allow-shortfall", "--force"]
@@ -201,6 +203,7 @@ def test_planted_study_as_files_equals_one_plane_per_study(planted_files, mode, 
         assert files["best"]["3"]["joints"] == "M0+M3+M6"
 
 
+@pytest.mark.slow
 def test_trials_placed_differently_share_one_forward_sign(tmp_path, capsys):
     """One person's trials recorded facing different ways in the lab: each
     gets its own plane, all with the person's forward."""
@@ -221,6 +224,7 @@ def test_trials_placed_differently_share_one_forward_sign(tmp_path, capsys):
     assert d["best"]["3"]["rms_mm"] < pl.noise_m * np.sqrt(2) * 1000 * 1.05
 
 
+@pytest.mark.slow
 def test_a_moving_pelvis_makes_the_base_follow(tmp_path, capsys):
     pl = planted_chain(9, (0, 3, 6), noise_m=0.001, duration_s=2.0, seed=0)
     paths = []
@@ -277,7 +281,7 @@ def test_other_labs_recordings_are_oriented_by_anatomy(name, markers, up, forwar
 
 
 def test_a_wrong_y_screen_in_a_c3d_is_overruled(tmp_path, capsys):
-    ezc3d = pytest.importorskip("ezc3d")
+    import ezc3d
     if not MILLARD.is_dir():
         pytest.skip("shared Millard data absent")
     c = ezc3d.c3d(str(MILLARD / "stoop1_t169_f620f800.c3d"))
@@ -305,6 +309,7 @@ def _planted_files(folder: Path, transform=None, units: str = "mm") -> list[Path
     return paths
 
 
+@pytest.mark.slow
 def test_a_fixed_base_under_a_running_pelvis_is_refused_not_sized(tmp_path, capsys):
     """A sprint-like recording with --base fixed: the fit is no fit; nothing is written."""
     def run_away(p):
@@ -352,6 +357,7 @@ def test_units_option_scales_the_files(tmp_path, capsys):
     assert 400 < json.loads(out)[0]["spine_length_mm"] < 480
 
 
+@pytest.mark.slow
 def test_design_search_on_planted_deep_joints_given_as_files(tmp_path, capsys):
     """Joints 40 mm inside the body, four motions of one person given as files
     facing 150 degrees: the design search finds the planted structure at the
@@ -392,6 +398,7 @@ def test_subject_per_file_makes_each_file_a_person(tmp_path, capsys):
     assert "--subject-per-file" in one_line_error(code, err)
 
 
+@pytest.mark.slow
 def test_a_sweep_over_files_orients_them_like_optimize(planted_files, tmp_path, capsys):
     """The sweep entry point on the planted files facing -y: every case sees
     the planted structure at the noise floor, as optimize does."""

@@ -17,6 +17,8 @@ from spinedesign.impression.workflow import load_measured, model_motions
 from spinedesign.impression.ratings import SCALES
 from spinedesign.robot.description import load_design
 
+pytestmark = pytest.mark.slow  # every test uses the bundled study's designs (conftest: made, paper_made)
+
 
 def test_animate_writes_gif_mp4_and_stroboscope(made, tmp_path, capsys):
     out = tmp_path / "anim"
@@ -26,7 +28,13 @@ def test_animate_writes_gif_mp4_and_stroboscope(made, tmp_path, capsys):
     n = len(robot.motions[0].q)
     with Image.open(out / "S1_bow.gif") as gif:
         assert gif.n_frames == len(animate.resample_frames(n, robot.motions[0].rate_hz, 15))
-    assert (out / "S1_bow_stroboscope.png").stat().st_size > 10_000
+    with Image.open(out / "S1_bow_stroboscope.png") as png:
+        assert png.format == "PNG" and png.size == (550, 550)  # 5 x 5 in at 110 dpi
+        rgb = np.asarray(png.convert("RGB")).astype(int)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    assert ((r - g > 80) & (r - b > 80)).any()  # red joint circles
+    assert (b - r > 60).any()  # blue robot postures
+    assert (rgb.sum(axis=2) < 150).any()  # black labels and the darkest posture
     if animate.ffmpeg_available():
         assert (out / "S1_bow.mp4").read_bytes()[4:8] == b"ftyp"
     code, _, err = run(["animate", made / "design.json", "--trial", "S1_bow", "--out", out], capsys)

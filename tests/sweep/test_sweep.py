@@ -99,6 +99,7 @@ def paper_sweep(tmp_path_factory):
     return cases, out, outcome
 
 
+@pytest.mark.slow
 def test_shared_work_equals_one_optimize_per_case(paper_sweep, tmp_path):
     cases, out, outcome = paper_sweep
     table = outcome.table
@@ -111,7 +112,7 @@ def test_shared_work_equals_one_optimize_per_case(paper_sweep, tmp_path):
         spec = api.build_problem([], api.Overrides(
             mode="paper", max_joints=c.params["constraints.max_joints"],
             min_link_mm=c.params["constraints.min_link_mm"],
-            joint_range_deg=tuple(c.params["constraints.joint_range_deg"])))
+            joint_range=",".join(f"{v:g}" for v in c.params["constraints.joint_range_deg"])))
         if row.status != "ok":
             continue
         o = api.optimize(spec, tmp_path / f"case{k}")
@@ -121,6 +122,7 @@ def test_shared_work_equals_one_optimize_per_case(paper_sweep, tmp_path):
         assert round(bom.total_cost_eur.sum(), 2) == row.cost_eur
 
 
+@pytest.mark.slow
 def test_every_executor_gives_the_same_table(paper_sweep, tmp_path):
     cases, out, _ = paper_sweep
     one = run_sweep(cases, tmp_path / "one", SweepOptions(workers=1))
@@ -135,6 +137,7 @@ def test_every_executor_gives_the_same_table(paper_sweep, tmp_path):
     assert unshared.units == 12
 
 
+@pytest.mark.slow
 def test_a_second_run_recomputes_nothing(paper_sweep):
     cases, out, _ = paper_sweep
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "cases").iterdir()}
@@ -143,10 +146,23 @@ def test_a_second_run_recomputes_nothing(paper_sweep):
     assert {p.name: p.stat().st_mtime_ns for p in (out / "cases").iterdir()} == stamps
 
 
+@pytest.mark.slow
 def test_plots_and_parquet(paper_sweep):
     _, out, outcome = paper_sweep
-    for name in ("error_vs_joints.png", "pareto.png", "heatmap.png"):
-        assert (out / name).stat().st_size > 10_000
+    import io
+    from spinedesign.sweep.plots import build_error_vs_joints, build_heatmap, build_pareto
+    axes = list(dict.fromkeys(k for c in outcome.cases for k in c.params))
+    built = {"error_vs_joints.png": build_error_vs_joints(outcome.table, axes),
+             "pareto.png": build_pareto(outcome.table), "heatmap.png": build_heatmap(outcome.table, axes)}
+    for name, fig in built.items():  # each file is its figure (tests/test_plots_sweep.py checks their content)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", metadata={"Software": None})
+        assert (out / name).read_bytes() == buf.getvalue(), name
+    assert len(built["error_vs_joints.png"].axes[0].get_lines()) == 2 * 2  # min link x joint range
+    ok = outcome.table[outcome.table.status == "ok"]
+    every_count = built["pareto.png"].axes[0].collections[0]  # each ok case's best RMS at each joint count
+    assert len(every_count.get_offsets()) == ok.filter(like="rms_mm_at_").notna().to_numpy().sum()
+    assert built["heatmap.png"].axes[0].get_images()[0].get_array().count() == 2 * 3 - 1  # one corner infeasible
     if (out / "sweep.parquet").exists():
         back = pd.read_parquet(out / "sweep.parquet")
         assert back.case.tolist() == outcome.table.case.tolist()
@@ -160,6 +176,7 @@ def test_pareto_front_is_the_non_dominated_points():
     assert sorted(pareto_front(pts).tolist()) == [0, 1, 4, 5]
 
 
+@pytest.mark.slow
 def test_workers_warnings_are_reported_once(tmp_path):
     axes = [Axis("constraints.max_joints", (1, 2)), Axis("plane.planarity_warn_mm", (0.1,))]
     outcome = run_sweep(_cases(axes), tmp_path / "w", SweepOptions(workers=1))
@@ -167,6 +184,7 @@ def test_workers_warnings_are_reported_once(tmp_path):
     assert len(outcome.warnings) == len(set(outcome.warnings))
 
 
+@pytest.mark.slow
 def test_too_many_joints_fail_alone(tmp_path):
     """A joint count beyond the markers is infeasible on its own; the shared
     search still serves the counts that fit."""
@@ -175,6 +193,7 @@ def test_too_many_joints_fail_alone(tmp_path):
     assert "9 markers give only 8" in outcome.table.reason.iloc[1]
 
 
+@pytest.mark.slow
 def test_a_failing_case_is_recorded_and_the_others_finish(tmp_path):
     axes = [Axis("constraints.max_joints", (1, 2)), Axis("hardware.catalog", (None, str(tmp_path / "none.csv")))]
     outcome = run_sweep(_cases(axes), tmp_path / "f", SweepOptions(workers=1))
@@ -184,6 +203,7 @@ def test_a_failing_case_is_recorded_and_the_others_finish(tmp_path):
     assert outcome.failed == 2
 
 
+@pytest.mark.slow
 def test_design_mode_sweep_shares_the_joint_counts(tmp_path):
     axes = [Axis("constraints.max_joints", (1, 2))]
     cases = _cases(axes, api.Overrides(mode="design"))
@@ -195,6 +215,7 @@ def test_design_mode_sweep_shares_the_joint_counts(tmp_path):
     assert outcome.table.iloc[0].rms_mm_at_1 == row.rms_mm_at_1
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_resumes_without_losing_or_redoing_work(tmp_path):
     """Kill a real sweep process once it has stored a case; the same command
     again computes only what was missing and ends with the full table."""

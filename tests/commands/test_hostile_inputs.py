@@ -18,7 +18,8 @@ import pytest
 import spinedesign
 from spinedesign.errors import DataError, ProblemError
 from spinedesign.robot.sizing import default_catalog_path, load_catalog
-from spinedesign.recordings.readers import MAX_SAMPLES, excerpt, read_trial, write_trc
+from spinedesign.recordings.readers import MAX_SAMPLES, read_trial, write_trc
+from spinedesign.files.reading import excerpt
 from spinedesign.impression.ratings import SCALES, read_ratings
 from spinedesign.sweep.run import MAX_AXIS_VALUES, parse_values
 from spinedesign.recordings.trial import Trial
@@ -84,6 +85,7 @@ def test_fifo_recording_is_refused_without_blocking(fifo, tmp_path, capsys):
         assert not out.exists()
 
 
+@pytest.mark.slow
 def test_fifo_through_the_real_command(fifo):
     """The installed command (its own process): a FIFO never makes it hang."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(spinedesign.__file__).parents[1]),
@@ -154,14 +156,14 @@ def test_messages_name_what_the_command_line_has(tmp_path, capsys):
     assert "pass a format" not in line
 
 
-def test_blank_score_names_the_flag(tmp_path):
+def test_blank_score_names_the_setting(tmp_path):
     key = tmp_path / "key.csv"
     key.write_text("order,stimulus,model,motion,file\n1,s1,human,bow,s1.gif\n")
     sheet = tmp_path / "sheet.csv"
     sheet.write_text("rater,stimulus," + ",".join(SCALES) + "\nr1,s1," + ",".join(["4"] * (len(SCALES) - 1)) + ",\n")
     with pytest.raises(DataError) as exc:
         read_ratings([sheet], key)
-    assert "--allow-missing" in str(exc.value) and "\n" not in str(exc.value)
+    assert "ratings.allow_missing" in str(exc.value) and "\n" not in str(exc.value)
 
 
 # --------------------------------------------------------------------------- #

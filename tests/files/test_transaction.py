@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from spinedesign import api
+from spinedesign import api, pipeline
 from spinedesign.outputs import exports as export
 from spinedesign.files import transaction
 from spinedesign.errors import OutputError
@@ -60,7 +60,7 @@ def test_a_new_set_replaces_the_old_one_whole_and_keeps_the_users_files(tmp_path
 def test_without_force_existing_outputs_are_refused_before_any_work(tmp_path):
     out = tmp_path / "out"
     _write(out, {"a.txt": "old"})
-    with pytest.raises(OutputError, match=r"a\.txt: exists; use --force"):
+    with pytest.raises(OutputError, match=r"a\.txt: exists; use output\.force"):
         OutputSet(out, ["a.txt"], force=False)
     assert _tree(out)["a.txt"] == "old" and _residue(out) == []
 
@@ -189,14 +189,17 @@ def _interrupting(fn):
 
 
 @pytest.mark.parametrize("phase", ["load_study", "search_study", "finish", "render_outputs", "render_exports"])
+@pytest.mark.slow
 def test_ctrl_c_in_each_phase_writes_nothing_and_exits_130(phase, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
-    monkeypatch.setattr(api, phase, _interrupting(getattr(api, phase)))
+    stage = pipeline if phase in ("search_study", "finish") else api  # where optimize looks the phase up
+    monkeypatch.setattr(stage, phase, _interrupting(getattr(stage, phase)))
     code, _, err = run(["optimize", "--mode", "paper", "--max-joints", "1", "--out", out], capsys)
     assert code == 130 and err.strip().splitlines() == ["spinedesign: interrupted; nothing written"], err
     assert not out.exists() and _residue(out) == []
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_swap_takes_effect_after_it(tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
     monkeypatch.setattr(OutputSet, "_swap", _interrupting(OutputSet._swap))
@@ -205,6 +208,7 @@ def test_ctrl_c_during_the_swap_takes_effect_after_it(tmp_path, capsys, monkeypa
     assert (out / "design.json").exists() and (out / "robot.urdf").exists() and _residue(out) == []
 
 
+@pytest.mark.slow
 def test_sigterm_during_export_exits_143(tmp_path, capsys, monkeypatch, paper_made):
     monkeypatch.setattr(export, "_render", lambda *a: os.kill(os.getpid(), signal.SIGTERM))
     code, _, err = run(["export", "all", paper_made / "design.json", "--out", tmp_path / "x"], capsys)

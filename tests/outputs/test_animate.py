@@ -134,7 +134,7 @@ def test_failed_render_leaves_nothing(tmp_path, data, monkeypatch):
     def broken(self, *args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(animate.animation.PillowWriter, "finish", broken)
+    monkeypatch.setattr(Image.Image, "save", broken)  # Pillow writes the GIF
     # A failed write is the user's disk, not a bug: one line naming the file.
     with pytest.raises(OutputError, match=r"keep\.gif: cannot be written \(disk full\)"):
         write_comparison(out, measured, robot, joints, RATE_HZ, fps=FPS, dpi=DPI)
@@ -246,13 +246,10 @@ def test_frames_match_a_full_drawing(tmp_path, data):
     k = 7
     fig, update, _ = animate._comparison_figure(measured, robot, joints, RATE_HZ,
                                                 shared_limits(measured, robot, joints), "S01")
-    try:
-        fig.set_dpi(DPI)
-        update(int(resample_frames(len(robot), RATE_HZ, FPS)[k]))
-        fig.canvas.draw()
-        full = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
-    finally:
-        animate.plt.close(fig)
+    fig.set_dpi(DPI)  # a Figure on an Agg canvas, not pyplot's: nothing to close
+    update(int(resample_frames(len(robot), RATE_HZ, FPS)[k]))
+    fig.canvas.draw()
+    full = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
     with Image.open(out) as im:
         im.seek(k)
         frame = np.asarray(im.convert("RGB")).astype(int)

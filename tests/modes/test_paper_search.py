@@ -8,11 +8,15 @@ import pytest
 from scipy.optimize import least_squares
 
 from spinedesign.kinematics.chain import forward
-from spinedesign.dimension.spine import check_design, make_design, violations
+from spinedesign.dimension.spine import check_design, violations
+from spinedesign.modes.base import choose
+from spinedesign.modes.paper.mode import make_design
 from spinedesign.errors import InfeasibleError, SolverError
-from spinedesign.kinematics.angles import FitData
-from spinedesign.modes.paper.search import (Group, SearchOptions, check_feasible, choose_design,
-                                            joint_spacing, max_feasible_joints, search_structures)
+from spinedesign.study.fitdata import FitData
+from spinedesign.study.settings import Constraints
+from spinedesign.modes.paper.search import (SearchOptions, check_feasible, joint_spacing,
+                                            max_feasible_joints, search_structures)
+from spinedesign.study.fitdata import Group
 from spinedesign.synthetic.planted import planted_chain
 
 NAMES = tuple(f"M{i}" for i in range(9))
@@ -32,7 +36,7 @@ def rest_reference(pl, seconds: float = 0.5) -> np.ndarray:
 @pytest.fixture(scope="module")
 def result(planted):
     pl, data = planted
-    opts = SearchOptions(max_joints=4, min_link_m=0.1, tolerance=0.10)
+    opts = SearchOptions(Constraints(max_joints=4, min_link_m=0.1), tolerance=0.10)
     return search_structures([Group("S1", data, rest_reference(pl))], NAMES, opts)
 
 
@@ -52,7 +56,7 @@ def test_mean_reference_costs_accuracy_and_picks_wrong_sites(planted, result):
     half-bowed, so the rigid copies cannot bend back to the real postures."""
     pl, data = planted
     mean = np.nanmean(pl.xy, axis=0)
-    opts = SearchOptions(max_joints=3, min_link_m=0.0)
+    opts = SearchOptions(Constraints(max_joints=3, min_link_m=0.0))
     with_mean = search_structures([Group("S1", data, mean)], NAMES, opts)
     assert with_mean.best[3].fit.rms_m > 1.2 * result.best[3].fit.rms_m
     assert with_mean.best[3].structure.sites != (0, 3, 6)
@@ -70,6 +74,7 @@ def test_every_structure_is_scored_and_infeasible_ones_are_flagged(result):
         assert best.fit.sse_m2 == min(s.fit.sse_m2 for s in pool)
 
 
+@pytest.mark.slow
 def test_reported_optima_are_not_beaten_by_restarts(planted, result):
     """Independent check: scipy least_squares from random starts within the
     bounds never finds a lower per-frame cost for the best structures."""
@@ -80,7 +85,7 @@ def test_reported_optima_are_not_beaten_by_restarts(planted, result):
     for n, score in result.best.items():
         fit = score.fit.parts[0]
         ours = ((forward(fit.chain, fit.q[frames]) - data.xy[frames]) ** 2).sum((1, 2))
-        lo, hi = np.full(n, opts.joint_lo_rad), np.full(n, opts.joint_hi_rad)
+        lo, hi = opts.constraints.joint_bounds(n)
         for k, t in enumerate(frames):
             target = data.xy[t].ravel()
 
@@ -99,25 +104,26 @@ def test_max_feasible_joints_and_the_infeasible_message():
     assert max_feasible_joints(ref, 0.1) == 4  # sites 0, 2, 4, 6 are 112 mm apart
     assert max_feasible_joints(ref, 0.0) == 8
     with pytest.raises(InfeasibleError, match="at most 4"):
-        check_feasible(ref, NAMES, SearchOptions(max_joints=8, min_link_m=0.1))
+        check_feasible(ref, NAMES, SearchOptions(Constraints(max_joints=8, min_link_m=0.1)))
     with pytest.raises(InfeasibleError, match="joint sites"):
-        check_feasible(ref, NAMES, SearchOptions(max_joints=9, min_link_m=0.0))
-    assert check_feasible(ref, NAMES, SearchOptions(max_joints=4, min_link_m=0.1)) == 4
+        check_feasible(ref, NAMES, SearchOptions(Constraints(max_joints=9, min_link_m=0.0)))
+    assert check_feasible(ref, NAMES, SearchOptions(Constraints(max_joints=4, min_link_m=0.1))) == 4
 
 
-def test_choose_design_rule(result):
+def test_choose_rule(result):
     best = result.best
     top = best[max(best)].fit.rms_m
     # With 100 mm links no 4-joint structure holds the planted one, so 3 joints beat 4 outright.
-    assert choose_design(best, 0.0).n_joints == min(n for n in best if best[n].fit.rms_m <= top) == 3
-    assert choose_design(best, 100.0).n_joints == 1
+    assert choose(best, 0.0, lambda s: s.fit.mse_m2).n_joints == min(n for n in best if best[n].fit.rms_m <= top) == 3
+    assert choose(best, 100.0, lambda s: s.fit.mse_m2).n_joints == 1
 
 
 def test_design_is_checked_against_its_constraints(planted, result):
     pl, _ = planted
     opts = result.options
     reference = result.reference
-    design = make_design(result.chosen, NAMES, reference, (opts.joint_lo_rad, opts.joint_hi_rad), opts.min_link_m)
+    c = opts.constraints
+    design = make_design(result.chosen, NAMES, reference, (c.joint_lo_rad, c.joint_hi_rad), c.min_link_m)
     check_design(design)
     assert [j.name for j in design.joints] == ["M0", "M3", "M6"]
     lengths = [link.length_m for link in design.links if link.name == "link"]
@@ -140,7 +146,7 @@ def test_ties_go_to_the_lowest_sites():
     ref = rest_reference(pl)
     ref[8] = ref[7]
     data = FitData(xy, pl.trial_of_frame, pl.motions)
-    res = search_structures([Group("S1", data, ref)], NAMES, SearchOptions(max_joints=1, min_link_m=0.0))
+    res = search_structures([Group("S1", data, ref)], NAMES, SearchOptions(Constraints(max_joints=1, min_link_m=0.0)))
     one = sorted((s for s in res.scores), key=lambda s: s.structure.sites)
     assert res.best[1].structure.sites == min((s.structure.sites for s in one
                                                if np.isclose(s.fit.sse_m2, res.best[1].fit.sse_m2, rtol=1e-12)))

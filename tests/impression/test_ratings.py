@@ -430,7 +430,7 @@ def test_write_analysis(known, tmp_path):
     assert "| Smooth / Jerky | 1 | 4 |" in report
     with pytest.raises(OutputError) as exc:
         write_analysis(out, res, ratings)
-    assert "ratings_summary.csv" in str(exc.value) and "use --force" in str(exc.value)
+    assert "ratings_summary.csv" in str(exc.value) and "use output.force" in str(exc.value)
     assert write_analysis(out, res, ratings, force=True) == paths
     assert [p.name for p in out.glob(".*")] == [".spinedesign-manifest.json"]  # no scratch left
 

@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import numpy as np
+from _paths import SHARED
 import pytest
 
 from spinedesign.errors import DataError, MarkerError, ProblemError, SpineDesignError
@@ -24,7 +25,7 @@ from spinedesign.recordings.trial import Trial
 
 def shared_data_dir() -> Path:
     """The shared (read-only) data folder next to the repository."""
-    return Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+    return SHARED
 
 
 def require_dir(*parts: str) -> Path:
@@ -57,7 +58,7 @@ def write_small_c3d(path: Path, n_frames: int = 10, labels=(" C7 ", "Subj:T10", 
                     extra: dict | None = None) -> np.ndarray:
     """Write a C3D with ezc3d; returns the (frames, markers, 3) coordinates written (file units).
     ``extra`` adds POINT parameters (name -> list of strings)."""
-    ezc3d = pytest.importorskip("ezc3d")
+    import ezc3d
     rng = np.random.default_rng(1)
     xyz = rng.uniform(100.0, 1500.0, size=(n_frames, len(labels), 3))
     xyz[4, 2, :] = 0.0  # all-zero sample -> missing
@@ -219,8 +220,7 @@ opensim.TRCFileAdapter().write(table, theirs)  # writes literal "nan"
 def test_trc_interoperates_with_opensim(tmp_path: Path) -> None:
     """OpenSim reads our TRC and we read OpenSim's. OpenSim runs in its own
     process: its wheel bundles a libcasadi that clashes with the casadi package."""
-    if importlib.util.find_spec("opensim") is None:
-        pytest.skip("opensim is not installed")
+    assert importlib.util.find_spec("opensim"), "opensim is a test dependency (pip install -e '.[test]')"
     trial = make_trial(n_frames=8, labels=("C7", "T10", "L PSI"))
     ours = tmp_path / "ours.trc"
     write_trc(ours, trial)
@@ -900,7 +900,7 @@ def test_mixed_units_are_refused(tmp_path: Path, fmt: str) -> None:
     elif fmt == "csv":
         write_wide_csv(path, bad)
     else:
-        ezc3d = pytest.importorskip("ezc3d")
+        import ezc3d
         c3d = ezc3d.c3d()
         c3d["parameters"]["POINT"]["RATE"]["value"] = [100.0]
         c3d["parameters"]["POINT"]["LABELS"]["value"] = trial.labels
@@ -941,7 +941,7 @@ def test_sparse_frames_are_not_mixed_units(tmp_path: Path) -> None:
 
 def test_c3d_longer_than_65535_frames(tmp_path: Path) -> None:
     """POINT:FRAMES is a 16-bit word; ezc3d writes -1 for longer files and reads back only 65535 frames."""
-    ezc3d = pytest.importorskip("ezc3d")
+    import ezc3d
     n_frames = 70_000
     rng = np.random.default_rng(3)
     xyz = rng.uniform(100.0, 900.0, size=(n_frames, 2, 3))

@@ -79,7 +79,7 @@ def test_jacobian_is_zero_below_the_joint(kind):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_casadi_forward_and_jacobian_match_numpy(kind):
-    ca = pytest.importorskip("casadi")
+    import casadi as ca
     chain = _chain(kind)
     m, n = chain.structure.n_markers, chain.n_joints
     f = casadi_forward(chain)

@@ -143,7 +143,7 @@ def test_markdown_text_renders_as_the_literal_name(name):
 
 
 def test_text_cells_keep_formulas_out_of_workbooks(tmp_path):
-    openpyxl = pytest.importorskip("openpyxl")
+    import openpyxl
     book = openpyxl.Workbook()
     book.active["A1"] = '=HYPERLINK("http://x","y")'
     book.active["A2"] = "+cmd"
@@ -260,6 +260,7 @@ def _files(folder: Path) -> set[Path]:
          markers=['=HYPERLINK(1)', "腰椎4", "胸椎4", "<b>x</b>", "T 10", "+cmd"], subject="S/1|<i>")
 @given(study=_study_names, trials=_trial_names, markers=_marker_names,
        subject=_name(control=False).map(_marker_label))
+@pytest.mark.slow
 def test_every_writer_takes_any_names(tmp_path, capsys, study, trials, markers, subject):
     work = tmp_path / f"case{next(_counter)}"
     problem = _write_study(work / "in", study, trials, markers, subject)
@@ -276,7 +277,7 @@ def test_every_writer_takes_any_names(tmp_path, capsys, study, trials, markers, 
     assert {p.name for p in anim.iterdir() if p.name != MANIFEST} == {f"{s}{x}" for s in stems
                                                                       for x in (".gif", "_stroboscope.png")}
     _check_models(out, markers, work)
-    openpyxl = pytest.importorskip("openpyxl")
+    import openpyxl
     book = openpyxl.load_workbook(out / "bom.xlsx")
     assert not [c.coordinate for ws in book.worksheets for row in ws.iter_rows() for c in row if c.data_type == "f"]
     spec = (out / "spec.md").read_text(encoding="utf-8").replace("`trajectories/<trial>.csv`", "")

@@ -11,12 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from _paths import SHARED
 import pytest
 
 from spinedesign.recordings.readers import read_trial
 from spinedesign.study.markers import parse_markers, spine_positions
 
-SAMPLES = Path(__file__).resolve().parents[2] / "shared" / "data" / "third-party-samples"
+SAMPLES = SHARED / "third-party-samples"
 
 #: file -> (rate in Hz, file units, up axis, trunk labels as written in the file)
 EXPECTED = {

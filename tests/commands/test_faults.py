@@ -28,7 +28,8 @@ import pytest
 from spinedesign.api import default_problem_path
 from spinedesign.files.transaction import MANIFEST, OutputSet
 
-pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="signals and RLIMIT_FSIZE as on Linux")
+pytestmark = [pytest.mark.skipif(sys.platform != "linux", reason="signals and RLIMIT_FSIZE as on Linux"),
+              pytest.mark.slow]  # each test runs the tool in subprocesses, killed at many points
 
 CMD = [sys.executable, "-m", "spinedesign"]
 POINTS = 20  # per command, alternating kill -9 and SIGTERM

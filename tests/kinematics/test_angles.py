@@ -11,8 +11,9 @@ import pytest
 from scipy.optimize import least_squares
 
 from spinedesign.kinematics.chain import Chain, Structure, all_structures, forward, jacobian
-from spinedesign.kinematics.angles import (FitData, FitResult, GroupRotations, SolverOptions, _coefficients,
-                                           fit_chains, procrustes_start)
+from spinedesign.kinematics.angles import (FitResult, GroupRotations, SolverOptions, _coefficients, fit_chains,
+                                           procrustes_start)
+from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import planted_chain, rest_posture
 
 TRUE_SITES = (0, 3, 6)
@@ -172,6 +173,7 @@ def test_planted_truth_is_recovered(planted, planted_data, paper_fits):
 
 
 @pytest.mark.parametrize("sites", [(0, 3, 6), (1, 2, 7), (2, 5, 6)])
+@pytest.mark.slow
 def test_no_independent_solver_does_better(planted, sites):
     """Per frame, scipy's bounded least squares (on the forward kinematics, from
     zero, from random points of the box and from our own solution) never ends
@@ -367,7 +369,7 @@ def test_fit_is_deterministic(planted, missing_data, multistart):
 
 
 def test_fit_does_not_depend_on_the_thread_count(planted, missing_data):
-    numba = pytest.importorskip("numba")
+    import numba
     chains = [Chain.paper(s, planted.chain.shape) for s in list(all_structures(9, 3))[::9]]
     before = numba.get_num_threads()
     try:

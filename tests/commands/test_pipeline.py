@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from _paths import REPO, SHARED
 import pytest
 from _cli import run
 
@@ -17,7 +18,6 @@ from spinedesign.recordings.readers import write_trc
 from spinedesign.synthetic.planted import planted_chain
 from spinedesign.recordings.trial import Trial
 
-SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 MILLARD = SHARED / "millard2017-stoop" / "VUA2UHEI" / "3D"
 BANDAI = SHARED / "bandai-motion" / "Bandai-Namco-Research-Motiondataset-1" / "data"
 KERAAL = SHARED / "keraal-sample" / "draw_skeleton" / "dataSampleKeraal"
@@ -49,6 +49,7 @@ def planted_files(tmp_path_factory) -> tuple[Path, list[Path]]:
     return folder, files
 
 
+@pytest.mark.slow
 def test_planted_chain_is_found_at_the_noise_floor(planted_files, tmp_path, capsys):
     _, files = planted_files
     out = tmp_path / "out"
@@ -71,6 +72,7 @@ def test_planted_chain_is_found_at_the_noise_floor(planted_files, tmp_path, caps
     assert "M0+M3+M6" in stdout
 
 
+@pytest.mark.slow
 def test_default_study_runs_and_respects_its_constraints(tmp_path, capsys):
     out = tmp_path / "default"
     code, stdout, err = run(["optimize", "--mode", "paper", "--max-joints", "3", "--out", out], capsys)
@@ -93,6 +95,7 @@ def test_default_study_runs_and_respects_its_constraints(tmp_path, capsys):
     assert math.isclose(table.rms_mm.min(), table[table.n_joints == 3].rms_mm.min())
 
 
+@pytest.mark.slow
 def test_same_input_gives_the_same_output(planted_files, tmp_path, capsys):
     _, files = planted_files
     markers = ",".join(f"M{i}" for i in range(9))
@@ -112,6 +115,7 @@ def test_same_input_gives_the_same_output(planted_files, tmp_path, capsys):
         assert a[key] == b[key]
 
 
+@pytest.mark.slow
 def test_existing_outputs_need_force(planted_files, tmp_path, capsys):
     _, files = planted_files
     out = tmp_path / "o"
@@ -246,7 +250,7 @@ def test_bad_problem_file(tmp_path, capsys):
 def test_millard_problem_runs(tmp_path, capsys):
     if not MILLARD.is_dir():
         pytest.skip("shared Millard data absent")
-    problem = Path(__file__).resolve().parents[1] / "problems" / "millard_stoop.toml"
+    problem = REPO / "problems" / "millard_stoop.toml"
     out = tmp_path / "millard"
     # A stoop lift flexes far past what the prototype's lever actuators reach: refused, then written flagged.
     code, _, err = run(["optimize", "--mode", "paper", problem, "--out", out], capsys)
@@ -264,6 +268,7 @@ def test_millard_problem_runs(tmp_path, capsys):
     assert 5 < d["best"]["1"]["rms_mm"] < 60
 
 
+@pytest.mark.slow
 def test_bandai_bows_run(tmp_path, capsys):
     if not BANDAI.is_dir():
         pytest.skip("shared Bandai data absent")

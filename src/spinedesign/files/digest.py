@@ -1,0 +1,27 @@
+"""Content digests of input files, for provenance (design.json records each
+recording's SHA-256, and the impression study checks it)."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from pathlib import Path
+
+
+def file_sha256(path: str | Path) -> str | None:
+    """The file's SHA-256 (hex), or None if it cannot be read. Each version
+    of a file (path, modification time, size) is read once: a sweep records
+    the same recordings for every case."""
+    try:
+        st = Path(path).stat()
+    except OSError:
+        return None
+    return _sha256_of(str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=256)
+def _sha256_of(path: str, mtime_ns: int, size: int) -> str | None:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
