@@ -22,7 +22,7 @@ from spinedesign.modes.base import ModeResult
 from spinedesign.outputs.exports import EXPORT_KINDS, export_names, render_exports
 from spinedesign.outputs.report import OUTPUT_FILES, render_outputs
 from spinedesign.recordings.readers import check_units, read_trial, summarize
-from spinedesign.robot.description import RobotDesign, load_design
+from spinedesign.robot.description import Robot, load_design
 from spinedesign.robot.sizing import Sizing, load_catalog
 from spinedesign.study.markers import parse_markers, spine_length, spine_positions
 from spinedesign.study.plane import PlaneOptions, Recording, axis_label, planarity
@@ -239,7 +239,7 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
 
 @dataclass(frozen=True)
 class ExportOutcome:
-    robot: RobotDesign
+    robot: Robot
     sizing: Sizing
     out: Path
     written: tuple[Path, ...]

@@ -15,7 +15,7 @@ from spinedesign.errors import DataError, SizingError
 from spinedesign.modes import of as mode_of
 from spinedesign.modes.base import ModeResult
 from spinedesign.outputs.record import design_record
-from spinedesign.robot.description import RobotDesign, design_from_dict
+from spinedesign.robot.description import Robot, design_from_dict
 from spinedesign.robot.sizing import Catalog, Sizing, load_catalog, size_robot
 from spinedesign.study.problem import ProblemSpec
 from spinedesign.study.study import Study
@@ -45,7 +45,7 @@ def dimension(study: Study, result: ModeResult) -> SpineDesign:
 
 
 def finish(study: Study, result: ModeResult, design: SpineDesign, catalog: Catalog,
-           allow_shortfall: bool) -> tuple[dict, RobotDesign, Sizing]:
+           allow_shortfall: bool) -> tuple[dict, Robot, Sizing]:
     """Check a design against its constraints, make its design.json record,
     read it back as the robot and size the robot's actuators."""
     check_design(design)
@@ -69,7 +69,7 @@ def check_plausible(study: Study, design: SpineDesign) -> None:
             "the units, and that the markers run bottom to top along the back")
 
 
-def sized(robot: RobotDesign, catalog: Catalog, allow_shortfall: bool) -> Sizing:
+def sized(robot: Robot, catalog: Catalog, allow_shortfall: bool) -> Sizing:
     """Size the robot's actuators; SizingError on a shortfall unless allowed
     (then the outputs carry the flags)."""
     sizing = size_robot(robot, catalog)

@@ -30,10 +30,10 @@ from spinedesign.modes import of as mode_of
 from spinedesign.modes.base import parse_joints
 from spinedesign.study.problem import problem_from_dict
 from spinedesign.study.study import Study, load_study
-from spinedesign.robot.description import RobotDesign, load_design
+from spinedesign.robot.description import Robot, load_design
 
 
-def load_measured(robot: RobotDesign) -> Study:
+def load_measured(robot: Robot) -> Study:
     """The study behind a design, read again from its recordings, each
     checked against the design's record of it (hash and frame count)."""
     study = load_study(problem_from_dict(robot.record["problem"], where="design.json problem"))
@@ -52,7 +52,7 @@ def load_measured(robot: RobotDesign) -> Study:
     return study
 
 
-def _pick_trials(robot: RobotDesign, names: list[str] | None) -> list[int]:
+def _pick_trials(robot: Robot, names: list[str] | None) -> list[int]:
     known = [m.trial for m in robot.motions]
     if not names:
         return list(range(len(known)))
@@ -71,7 +71,7 @@ def animation_file(trial: str, suffix: str) -> str:
     return f"{file_stem(trial)}{suffix}"
 
 
-def animation_names(robot: RobotDesign, trials: list[int], mp4: bool) -> list[str]:
+def animation_names(robot: Robot, trials: list[int], mp4: bool) -> list[str]:
     """The files :func:`write_animations` writes for ``trials`` (indices into the motions)."""
     suffixes = (".gif",) + ((".mp4",) if mp4 else ()) + ("_stroboscope.png",)
     return [animation_file(robot.motions[k].trial, suffix) for k in trials for suffix in suffixes]
@@ -121,7 +121,7 @@ class ModelMotion:
     xy: dict[str, np.ndarray]
 
 
-def model_motions(robot: RobotDesign, study: Study) -> list[ModelMotion]:
+def model_motions(robot: Robot, study: Study) -> list[ModelMotion]:
     """The best model at each joint count, refitted from its recorded
     geometry, and the original motion."""
     out = [ModelMotion("original", "measured", 0.0, {t.name: t.xy for t in study.trials})]

@@ -34,7 +34,7 @@ import pandas as pd
 from spinedesign.files.transaction import OutputSet
 from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table
 from spinedesign.files.names import file_stem, model_name, text_cells
-from spinedesign.robot.description import RobotDesign
+from spinedesign.robot.description import Robot
 from spinedesign.outputs.sheet import PLOT_FILES, build_spec, links_table
 
 _EXTRUSION_SIDE_M = 0.02  # 20x20 T-slot
@@ -51,12 +51,12 @@ class BodyMass:
     inertia: np.ndarray  # (3, 3) about the COM, axes of the z-up frame
 
 
-def _origin(robot: RobotDesign, a: int) -> np.ndarray:
+def _origin(robot: Robot, a: int) -> np.ndarray:
     """The body frame origin of link a (0 = base) in the rest posture, m."""
     return np.zeros(2) if a == 0 else robot.centres[a - 1]
 
 
-def body_masses(robot: RobotDesign, sizing: Sizing) -> list[BodyMass]:
+def body_masses(robot: Robot, sizing: Sizing) -> list[BodyMass]:
     """Lump the mass model per body: mass, COM and inertia (point masses, the
     extrusion as a thin rod, plus a small floor)."""
     cuts = cut_lengths_m(robot, sizing.hardware)
@@ -99,7 +99,7 @@ def _segment_pitch(p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, float, f
     return (p0 + p1) / 2, float(np.linalg.norm(d)), float(np.arctan2(d[0], d[1]))
 
 
-def _marker_names(robot: RobotDesign) -> list[str]:
+def _marker_names(robot: Robot) -> list[str]:
     """The markers' model names, unique: a design whose names clean to one is
     refused when it is read (:func:`.robot.design_from_dict`)."""
     return [model_name(m) for m in robot.marker_names]
@@ -110,14 +110,14 @@ def _xml_bytes(root: ET.Element) -> bytes:
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
 
 
-def _link_segment(robot: RobotDesign, a: int) -> tuple[np.ndarray, np.ndarray]:
+def _link_segment(robot: Robot, a: int) -> tuple[np.ndarray, np.ndarray]:
     """The link's extrusion ends in its own body frame."""
     _, _, p0, p1 = robot.link_ends[a]
     o = _origin(robot, a)
     return p0 - o, p1 - o
 
 
-def _joint_limits(robot: RobotDesign, sizing: Sizing, j: int) -> tuple[float, float]:
+def _joint_limits(robot: Robot, sizing: Sizing, j: int) -> tuple[float, float]:
     """The joint's allowed range, narrowed to what its stroke reaches."""
     lo, hi = robot.allowed_rad[j]
     mlo, mhi = sizing.joints[j].mechanical_range_rad
@@ -134,7 +134,7 @@ def _joint_damping(sizing: Sizing, j: int) -> float:
 # --------------------------------------------------------------------------- #
 # URDF
 # --------------------------------------------------------------------------- #
-def urdf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
+def urdf_bytes(robot: Robot, sizing: Sizing) -> bytes:
     """The robot as URDF (z up, metres, radians)."""
     root = ET.Element("robot", name=model_name(f"spinedesign_{robot.study}"))
     ET.SubElement(ET.SubElement(root, "material", name="aluminium"), "color", rgba="0.75 0.76 0.78 1")
@@ -183,7 +183,7 @@ def urdf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
 # --------------------------------------------------------------------------- #
 # MJCF
 # --------------------------------------------------------------------------- #
-def mjcf_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
+def mjcf_bytes(robot: Robot, sizing: Sizing) -> bytes:
     """The robot as MuJoCo MJCF (z up, radians), one motor per joint limited
     to the actuator's effort, markers as sites."""
     root = ET.Element("mujoco", model=model_name(f"spinedesign_{robot.study}"))
@@ -244,7 +244,7 @@ def _offset_frame(parent: ET.Element, name: str, socket: str, translation: np.nd
     _sub(frame, "orientation", _f([np.pi, 0.0, 0.0]))  # z turned over: flexion is a positive pin angle
 
 
-def osim_bytes(robot: RobotDesign, sizing: Sizing) -> bytes:
+def osim_bytes(robot: Robot, sizing: Sizing) -> bytes:
     """The robot as an OpenSim 4 model (y up, metres): bodies with the mass
     model, pin joints with clamped ranges, a marker set of the virtual markers."""
     doc = ET.Element("OpenSimDocument", Version="40000")
@@ -304,7 +304,7 @@ def _z_up_to_y_up(i: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- #
 # Motion files
 # --------------------------------------------------------------------------- #
-def trajectory_table(robot: RobotDesign, sizing: Sizing, trial: int) -> pd.DataFrame:
+def trajectory_table(robot: Robot, sizing: Sizing, trial: int) -> pd.DataFrame:
     """One trial's replay table: time_s, each joint's angle (deg) and its
     cylinder's rod position (mm from fully retracted)."""
     m = robot.motions[trial]
@@ -343,7 +343,7 @@ def export_names(kinds: list[str] | tuple[str, ...]) -> list[str]:
     return [name for k in chosen for name in EXPORT_FILES[k]]
 
 
-def _render(kind: str, robot: RobotDesign, sizing: Sizing, scratch: Path) -> None:
+def _render(kind: str, robot: Robot, sizing: Sizing, scratch: Path) -> None:
     if kind == "spec":
         sheet = build_spec(robot, sizing)
         (scratch / "spec.md").write_text(sheet.markdown + "\n", encoding="utf-8")
@@ -374,7 +374,7 @@ def _render(kind: str, robot: RobotDesign, sizing: Sizing, scratch: Path) -> Non
         raise ValueError(kind)
 
 
-def mass_table(robot: RobotDesign, sizing: Sizing) -> pd.DataFrame:
+def mass_table(robot: Robot, sizing: Sizing) -> pd.DataFrame:
     """The mass model: every lumped mass, its link and rest position (mm)."""
     names = ["base"] + [f"link_{a}" for a in range(1, robot.n_joints + 1)]
     return pd.DataFrame([{"mass": m.name, "kg": round(m.kg, 5), "link": names[m.link],
@@ -403,14 +403,14 @@ def _write_xlsx(path: Path, sheets: dict[str, pd.DataFrame]) -> None:
     raw.unlink()
 
 
-def render_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[str, ...], folder: Path) -> None:
+def render_exports(robot: Robot, sizing: Sizing, kinds: list[str] | tuple[str, ...], folder: Path) -> None:
     """Render ``kinds`` (or ``all``) into ``folder``."""
     chosen = list(EXPORT_FILES) if "all" in kinds else [k for k in EXPORT_FILES if k in kinds]
     for kind in chosen:
         _render(kind, robot, sizing, folder)
 
 
-def write_exports(robot: RobotDesign, sizing: Sizing, kinds: list[str] | tuple[str, ...], out: Path,
+def write_exports(robot: Robot, sizing: Sizing, kinds: list[str] | tuple[str, ...], out: Path,
                   force: bool = False) -> list[Path]:
     """Write ``kinds`` into ``out`` as one set (see :mod:`spinedesign.files.transaction`)."""
     with OutputSet(out, export_names(kinds), force) as outputs:

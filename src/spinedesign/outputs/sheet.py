@@ -23,7 +23,7 @@ from spinedesign.modes import of as mode_of
 from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table, payload_kg
 from spinedesign.files.names import markdown_code, markdown_text
 from spinedesign.study.plane import axis_name
-from spinedesign.robot.description import MIN_SPEED_FRAMES, RobotDesign, speed_method
+from spinedesign.robot.description import MIN_SPEED_FRAMES, Robot, speed_method
 
 #: The plots of the sheet, by file name.
 PLOT_FILES = ("spec_error_curve.png", "spec_robot.png", "spec_angles.png", "spec_torques.png")
@@ -84,7 +84,7 @@ def _png(fig: Figure) -> bytes:
     return buf.getvalue()
 
 
-def build_spec(robot: RobotDesign, sizing: Sizing) -> SpecSheet:
+def build_spec(robot: Robot, sizing: Sizing) -> SpecSheet:
     """The whole sheet for a sized design."""
     rec = robot.record
     joints = joint_table(robot, sizing)
@@ -140,7 +140,7 @@ def _by_joint(joints: pd.DataFrame) -> pd.DataFrame:
     return t.reset_index(drop=True)
 
 
-def links_table(robot: RobotDesign, sizing: Sizing) -> pd.DataFrame:
+def links_table(robot: Robot, sizing: Sizing) -> pd.DataFrame:
     """Every link with its length, extrusion cut and the markers it carries."""
     cuts = cut_lengths_m(robot, sizing.hardware)
     link_of = robot.structure.link_of_marker
@@ -153,7 +153,7 @@ def links_table(robot: RobotDesign, sizing: Sizing) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _study_section(robot: RobotDesign) -> list[str]:
+def _study_section(robot: Robot) -> list[str]:
     rec = robot.record
     rows = [{"trial": d["trial"], "subject": d["subject"], "frames": d["n_frames"], "rate_hz": d["rate_hz"],
              "duration_s": round(d["n_frames"] / d["rate_hz"], 2), "missing_pct": d["missing_pct"],
@@ -193,7 +193,7 @@ def _axis_text(v: list[float]) -> str:
     return f"{axis_name(np.asarray(v))} ({', '.join(f'{x:.3f}' for x in v)})"
 
 
-def _constraints_section(robot: RobotDesign, sizing: Sizing) -> list[str]:
+def _constraints_section(robot: Robot, sizing: Sizing) -> list[str]:
     c = robot.record.get("problem", {}).get("constraints", {})
     hw = sizing.hardware
     rows = [("max_joints", c.get("max_joints")), ("min_link_mm", c.get("min_link_mm")),
@@ -205,7 +205,7 @@ def _constraints_section(robot: RobotDesign, sizing: Sizing) -> list[str]:
     return ["## Constraints", "", _table(df), ""]
 
 
-def _speed_text(robot: RobotDesign, sizing: Sizing) -> str:
+def _speed_text(robot: Robot, sizing: Sizing) -> str:
     """How the peak speeds (and the piston speeds and damper torques sized
     from them) were estimated, with the trials the rule treats otherwise."""
     cutoff = sizing.hardware.speed_cutoff_hz
@@ -235,7 +235,7 @@ def _choice_text(rec: dict) -> str:
             f"Chosen: {rec.get('n_joints')} joint(s), {'+'.join(markdown_text(j) for j in rec.get('joints', []))}.")
 
 
-def build_figures(robot: RobotDesign, sizing: Sizing) -> tuple[Figure, Figure, Figure, Figure]:
+def build_figures(robot: Robot, sizing: Sizing) -> tuple[Figure, Figure, Figure, Figure]:
     """The sheet's plots as figures, in the order of :data:`PLOT_FILES`."""
     return (build_error_figure(robot.record), build_robot_figure(robot), build_angles_figure(robot),
             build_torque_figure(robot, sizing))
@@ -263,7 +263,7 @@ def build_error_figure(rec: dict) -> Figure:
     return fig
 
 
-def build_robot_figure(robot: RobotDesign) -> Figure:
+def build_robot_figure(robot: Robot) -> Figure:
     """``spec_robot.png``: the links, markers and joints (mm) in the rest
     posture and the most forward and most backward fitted ones."""
     q = robot.all_q()
@@ -291,7 +291,7 @@ def build_robot_figure(robot: RobotDesign) -> Figure:
     return fig
 
 
-def build_angles_figure(robot: RobotDesign) -> Figure:
+def build_angles_figure(robot: Robot) -> Figure:
     """``spec_angles.png``: one panel per joint, its angle (deg) over every
     trial one after another, and the allowed range shaded."""
     n = robot.n_joints
@@ -317,7 +317,7 @@ def build_angles_figure(robot: RobotDesign) -> Figure:
     return fig
 
 
-def build_torque_figure(robot: RobotDesign, sizing: Sizing) -> Figure:
+def build_torque_figure(robot: Robot, sizing: Sizing) -> Figure:
     """``spec_torques.png``: one panel per joint, the gravity demand (N m) per
     fitted frame against the flexion and extension capacities over the safety factor."""
     n = robot.n_joints

@@ -2,7 +2,7 @@
 
 ``spinedesign optimize`` writes ``design.json``; every manufacturing output
 (spec sheet, BOM, URDF, MJCF, OpenSim model, trajectories) is made from the
-:class:`RobotDesign` read from it, so an export from a saved design and the
+:class:`Robot` read from it, so an export from a saved design and the
 outputs of the run that made it are the same files.
 
 The robot's frame is the study's sagittal frame moved to the base marker's
@@ -180,7 +180,7 @@ class TrialMotion:
 
 
 @dataclass(frozen=True)
-class RobotDesign:
+class Robot:
     """A checked design: geometry in metres, angles in radians.
 
     ``centres`` are the joint axes and ``markers`` the virtual markers, both
@@ -253,7 +253,7 @@ class RobotDesign:
 MAX_DESIGN_BYTES = 256 * 1024 ** 2
 
 
-def load_design(path: str | Path) -> RobotDesign:
+def load_design(path: str | Path) -> Robot:
     """Read and check a design.json. Raises DataError with one line naming
     the file and what is wrong (an older layout, a hand edit that broke it)."""
     p = Path(path)
@@ -265,7 +265,7 @@ def load_design(path: str | Path) -> RobotDesign:
     return design_from_dict(raw, where=str(p))
 
 
-def design_from_dict(raw: dict, where: str = "design") -> RobotDesign:
+def design_from_dict(raw: dict, where: str = "design") -> Robot:
     """Check a design dict (as written to design.json) and build the robot."""
     if not isinstance(raw, dict):
         raise DataError(f"{where}: expected a JSON object")
@@ -288,7 +288,7 @@ def design_from_dict(raw: dict, where: str = "design") -> RobotDesign:
     return robot
 
 
-def _build(d: _DesignFile, raw: dict, where: str) -> RobotDesign:
+def _build(d: _DesignFile, raw: dict, where: str) -> Robot:
     names = tuple(d.markers)
     centres = np.asarray(d.robot.centres_mm, float) / 1000
     markers = np.asarray(d.robot.markers_mm, float) / 1000
@@ -305,7 +305,7 @@ def _build(d: _DesignFile, raw: dict, where: str) -> RobotDesign:
         structure = Structure(len(names), tuple(d.robot.starts))
     except ValueError as exc:
         raise DataError(f"{where}: robot.starts: {exc}") from None
-    return RobotDesign(
+    return Robot(
         study=d.study, mode=d.mode, marker_names=names, joint_names=tuple(d.joints), structure=structure,
         centres=centres, markers=markers, origin=np.asarray(d.origin_mm, float) / 1000,
         allowed_rad=np.deg2rad(np.asarray(d.range_allowed_deg, float)),
@@ -314,7 +314,7 @@ def _build(d: _DesignFile, raw: dict, where: str) -> RobotDesign:
         hardware=d.hardware, record=raw)
 
 
-def _check(r: RobotDesign, d: _DesignFile, where: str) -> None:
+def _check(r: Robot, d: _DesignFile, where: str) -> None:
     """Every field agrees with every other: counts, names, lengths, ranges."""
     n, m = r.n_joints, len(r.marker_names)
 

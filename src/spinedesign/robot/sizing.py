@@ -45,7 +45,7 @@ import pandas as pd
 from spinedesign.errors import DataError
 from spinedesign.files.reading import excerpt, read_bounded
 from spinedesign.study.problem import HardwareSpec
-from spinedesign.robot.description import RobotDesign, joint_speed
+from spinedesign.robot.description import Robot, joint_speed
 
 G = 9.80665  # m/s^2
 
@@ -208,7 +208,7 @@ class PointMass:
     point: np.ndarray
 
 
-def cut_lengths_m(robot: RobotDesign, hw: HardwareSpec) -> np.ndarray:
+def cut_lengths_m(robot: Robot, hw: HardwareSpec) -> np.ndarray:
     """Extrusion cut length of each link (base .. top): its length minus one
     module allowance per joint end; never negative."""
     allowance = hw.module_allowance_mm / 1000
@@ -216,7 +216,7 @@ def cut_lengths_m(robot: RobotDesign, hw: HardwareSpec) -> np.ndarray:
     return np.maximum(robot.link_lengths_m - allowance * ends, 0.0)
 
 
-def structure_masses(robot: RobotDesign, catalog: Catalog, hw: HardwareSpec,
+def structure_masses(robot: Robot, catalog: Catalog, hw: HardwareSpec,
                      actuator_kg: np.ndarray) -> list[PointMass]:
     """Every mass the spine carries: links, skin, modules, actuator sets
     (``actuator_kg`` per joint), head and arms."""
@@ -244,14 +244,14 @@ def structure_masses(robot: RobotDesign, catalog: Catalog, hw: HardwareSpec,
     return [m for m in masses if m.kg > 0]
 
 
-def payload_kg(robot: RobotDesign, hw: HardwareSpec) -> float:
+def payload_kg(robot: Robot, hw: HardwareSpec) -> float:
     """What the spine carries besides its own parts, kg: the head, the arms
     and the skin along every link (the point masses of
     :func:`structure_masses` that are not the structure)."""
     return hw.head_kg + hw.arms_kg + hw.skin_kg_per_m * float(robot.link_lengths_m.sum())
 
 
-def _point_paths(robot: RobotDesign, q: np.ndarray, masses: list[PointMass]) -> np.ndarray:
+def _point_paths(robot: Robot, q: np.ndarray, masses: list[PointMass]) -> np.ndarray:
     """Where each mass is in each frame: (T, K, 2), m."""
     moved = robot.joint_positions(q)  # (T, n, 2)
     phi = np.cumsum(q, axis=1)
@@ -268,7 +268,7 @@ def _point_paths(robot: RobotDesign, q: np.ndarray, masses: list[PointMass]) -> 
     return out
 
 
-def gravity_torque(robot: RobotDesign, q: np.ndarray, masses: list[PointMass]) -> np.ndarray:
+def gravity_torque(robot: Robot, q: np.ndarray, masses: list[PointMass]) -> np.ndarray:
     """Gravity's torque about each joint axis, flexion positive: (T, n), N m.
     A mass forward of a joint pulls it into flexion."""
     paths = _point_paths(robot, q, masses)
@@ -499,16 +499,16 @@ def actuator_set_kg(s: JointSizing, catalog: Catalog) -> float:
     return sum(float(p.unit_mass_kg) for p in parts if "unit_mass_kg" in p)
 
 
-def trial_speeds(robot: RobotDesign, hw: HardwareSpec | None = None) -> np.ndarray:
+def trial_speeds(robot: Robot, hw: HardwareSpec | None = None) -> np.ndarray:
     """Joint speeds over every fitted frame, trials one after another (the
-    rows of :meth:`RobotDesign.all_q`), (T, n), rad/s: each trial filtered and
+    rows of :meth:`Robot.all_q`), (T, n), rad/s: each trial filtered and
     differentiated on its own at ``hw.speed_cutoff_hz`` (the design's
     hardware settings when ``hw`` is None)."""
     cutoff = (hw or robot.hardware).speed_cutoff_hz
     return np.concatenate([joint_speed(m.q, m.rate_hz, cutoff) for m in robot.motions], axis=0)
 
 
-def size_robot(robot: RobotDesign, catalog: Catalog | None = None, hw: HardwareSpec | None = None) -> Sizing:
+def size_robot(robot: Robot, catalog: Catalog | None = None, hw: HardwareSpec | None = None) -> Sizing:
     """Size every joint's actuator, top joint first (each joint carries the
     actuators above it), over every fitted frame of every trial."""
     catalog = catalog or load_catalog(robot.hardware.catalog)
@@ -535,7 +535,7 @@ def size_robot(robot: RobotDesign, catalog: Catalog | None = None, hw: HardwareS
 # --------------------------------------------------------------------------- #
 # Bill of materials
 # --------------------------------------------------------------------------- #
-def bom_lines(robot: RobotDesign, sizing: Sizing) -> pd.DataFrame:
+def bom_lines(robot: Robot, sizing: Sizing) -> pd.DataFrame:
     """One line per part and place: modules, actuators, guides, dampers,
     fittings, valves, fasteners and extrusion cuts."""
     cat, hw = sizing.catalog, sizing.hardware
@@ -578,7 +578,7 @@ def bom_summary(lines: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def joint_table(robot: RobotDesign, sizing: Sizing) -> pd.DataFrame:
+def joint_table(robot: Robot, sizing: Sizing) -> pd.DataFrame:
     """The spec sheet's joint table, mm and degrees at this edge."""
     deg = np.rad2deg
     rows = []

@@ -49,7 +49,7 @@ from spinedesign.files.atomic import atomic_write_text
 from spinedesign.files.transaction import OutputSet
 from spinedesign.modes import of as mode_of
 from spinedesign.modes.base import ModeResult
-from spinedesign.robot.description import RobotDesign
+from spinedesign.robot.description import Robot
 from spinedesign.robot.sizing import Sizing, bom_lines, payload_kg
 from spinedesign.study.problem import ProblemSpec, parse_joint_range, problem_from_dict
 from spinedesign.study.study import Study, load_study
@@ -379,7 +379,7 @@ def _failure(case: dict, exc: BaseException, seconds: float, unexpected: bool = 
             "version": __version__, "seconds": {"unit_search": round(seconds, 3), "case": 0.0}}
 
 
-def _row(record: dict, robot: RobotDesign, sizing: Sizing) -> dict:
+def _row(record: dict, robot: Robot, sizing: Sizing) -> dict:
     lines = bom_lines(robot, sizing)
     hw = sizing.hardware
     row = {"joints": "+".join(record["joints"]), "n_joints": record["n_joints"], "rms_mm": record["rms_mm"],
