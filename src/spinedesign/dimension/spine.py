@@ -10,11 +10,30 @@ constraints before anything is written.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 
 from spinedesign.errors import SolverError
+
+
+class Fit(Protocol):
+    """What the constraint check reads of a fit."""
+
+    @property
+    def converged(self) -> bool: ...
+
+    @property
+    def n_unconverged(self) -> int: ...
+
+
+class ChosenScore(Protocol):
+    """The mode's score of the chosen structure: its label and its fit."""
+
+    label: str
+
+    @property
+    def fit(self) -> Fit: ...
 
 
 @dataclass(frozen=True)
@@ -51,7 +70,7 @@ class SpineDesign:
     mse_m2: float
     max_m: float
     min_link_m: float
-    score: Any  # the mode's score of the chosen structure (it has .fit and .label)
+    score: ChosenScore  # the mode's own score (a paper or a design score), for the mode to read
     checks: tuple[str, ...] = ()  # mode-specific constraint violations found when it was made
 
 
