@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+TESTS = Path(__file__).resolve().parents[1] / "tests"
+sys.path[:0] = [str(TESTS), str(TESTS / "study")]  # the tests' planted people and their helpers
 
 from spinedesign import api  # noqa: E402
 from spinedesign.recordings.readers import read_trial, write_trc  # noqa: E402

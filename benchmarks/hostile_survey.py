@@ -12,7 +12,7 @@ key, bad output folders. A case is **clean** when the command
   and every file inside ``--out``.
 
 The signal and crash faults (kill -9, SIGTERM, Ctrl-C, full disks) are
-tried by tests/test_faults.py and tests/test_transaction.py; their counts
+tried by tests/commands/test_faults.py and tests/files/test_transaction.py; their counts
 are printed at the end from those files.
 
     python benchmarks/hostile_survey.py          # about 30 s
@@ -251,10 +251,10 @@ def main_survey() -> int:
     clean = sum(r[2] for r in rows)
     tests = Path(__file__).resolve().parents[1] / "tests"
     faults = sum(len(re.findall(r"^def test_", (tests / f).read_text(), re.M))
-                 for f in ("test_faults.py", "test_transaction.py"))
+                 for f in ("commands/test_faults.py", "files/test_transaction.py"))
     print(f"\n{clean} of {len(rows)} kinds of hostile input clean; {len(rows) - clean} defects "
           f"({time.perf_counter() - t0:.0f} s). Faults (signals, kill -9, full disks, crashes mid-commit): "
-          f"{faults} tests in tests/test_faults.py and tests/test_transaction.py.")
+          f"{faults} tests in tests/commands/test_faults.py and tests/files/test_transaction.py.")
     return 0 if clean == len(rows) else 1
 
 
