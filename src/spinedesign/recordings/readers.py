@@ -1517,7 +1517,7 @@ def read_trc(path: str | os.PathLike, units: str | float | None = None, rate_hz:
     n_fields = 2 + 3 * n_markers
     _check_samples(p, rows.count, n_markers)
     data = rows.parse(p, n_fields, range(n_fields))
-    _trc_check_frame_count(p, header, rows.count)
+    _check_frame_count(p, "NumFrames", header, rows.count, more="; reading all rows")
 
     positions = data[:, 2:].reshape(rows.count, n_markers, 3)
     times = data[:, 1]
@@ -1587,15 +1587,16 @@ def _trc_labels(path: Path, line: str, n_stated: int | None) -> list[str]:
     return [c for c in rest if c]
 
 
-def _trc_check_frame_count(path: Path, header: dict[str, str], n_rows: int) -> None:
-    """Raise DataError if fewer data rows than NumFrames (truncated); warn if more."""
-    stated = _to_int(header.get("NumFrames"))
+def _check_frame_count(path: Path, key: str, header: dict[str, str], n_rows: int, more: str = "") -> None:
+    """Raise DataError if the file has fewer data rows than its header's
+    ``key`` states (truncated); warn if more (``more`` ends the warning)."""
+    stated = _to_int(header.get(key))
     if stated is None:
         return
     if n_rows < stated:
-        raise _fail(path, f"file is truncated (NumFrames is {stated}, found {n_rows} data rows)")
+        raise _fail(path, f"file is truncated ({key} is {stated}, found {n_rows} data rows)")
     if n_rows > stated:
-        log.warning("%s: NumFrames is %d but %d data rows found; reading all rows", path, stated, n_rows)
+        log.warning("%s: %s is %d but %d data rows found%s", path, key, stated, n_rows, more)
 
 
 def write_trc(path: str | os.PathLike, trial: Trial, units: str = "mm") -> None:
@@ -1687,7 +1688,7 @@ def read_motive_csv(path: str | os.PathLike, units: str | float | None = None, r
     _check_samples(p, data_rows.count, len(markers))
     cols = [frame_col, time_col] + [c for _, xyz in markers for c in xyz]
     data = data_rows.parse(p, n_fields, cols)
-    _motive_check_frame_count(p, header, data_rows.count)
+    _check_frame_count(p, "Total Exported Frames", header, data_rows.count)
 
     labels = [name for name, _ in markers]
     positions = data[:, 2:].reshape(data_rows.count, len(markers), 3)
@@ -1817,17 +1818,6 @@ def _motive_marker_columns(path: Path, rows: dict[str, list[str]], n_fields: int
             raise _fail(path, f"marker {excerpt(name)} lacks {'/'.join(a for a in 'XYZ' if a not in slots)} columns")
         markers.append((name, [slots["X"], slots["Y"], slots["Z"]]))
     return markers, kinds
-
-
-def _motive_check_frame_count(path: Path, header: dict[str, str], n_rows: int) -> None:
-    """Raise DataError if fewer data rows than "Total Exported Frames" (truncated)."""
-    stated = _to_int(header.get("Total Exported Frames"))
-    if stated is None:
-        return
-    if n_rows < stated:
-        raise _fail(path, f"file is truncated (Total Exported Frames is {stated}, found {n_rows} data rows)")
-    if n_rows > stated:
-        log.warning("%s: Total Exported Frames is %d but %d data rows found", path, stated, n_rows)
 
 
 # --------------------------------------------------------------------------
