@@ -10,7 +10,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-
 from spinedesign import pipeline
 from spinedesign.dimension.spine import SpineDesign
 from spinedesign.errors import ProblemError

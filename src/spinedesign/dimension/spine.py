@@ -74,6 +74,12 @@ class SpineDesign:
     checks: tuple[str, ...] = ()  # mode-specific constraint violations found when it was made
 
 
+def link_kind(index: int, n_joints: int) -> str:
+    """What link ``index`` (0 at the base) of a chain of ``n_joints`` joints is:
+    "base", "link" (between two joints) or "top"."""
+    return "base" if index == 0 else ("top" if index == n_joints else "link")
+
+
 def links_of(names: tuple[str, ...], starts: tuple[int, ...], joint_labels: tuple[str, ...],
              centres: np.ndarray, base_point: np.ndarray, top_point: np.ndarray) -> tuple[Link, ...]:
     """The link table: the base link from the base marker (``base_point``)
@@ -89,8 +95,7 @@ def links_of(names: tuple[str, ...], starts: tuple[int, ...], joint_labels: tupl
         end = joint_labels[a] if a < n else names[-1]
         p0 = base_point if a == 0 else centres[a - 1]
         p1 = centres[a] if a < n else top_point
-        kind = "base" if a == 0 else ("top" if a == n else "link")
-        links.append(Link(a, kind, start, end, float(np.linalg.norm(p1 - p0)), tuple(names[bounds[a]:bounds[a + 1]])))
+        links.append(Link(a, link_kind(a, n), start, end, float(np.linalg.norm(p1 - p0)), tuple(names[bounds[a]:bounds[a + 1]])))
     return tuple(links)
 
 

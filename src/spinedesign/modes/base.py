@@ -46,9 +46,9 @@ class ModeResult(Protocol):
     """A finished search: every structure's score, the best per joint count
     and the chosen one (the design), the subjects it pooled, and its time."""
 
-    scores: tuple[Any, ...]
-    best: dict[int, Any]
-    chosen: Any
+    scores: tuple[Score, ...]
+    best: dict[int, Score]
+    chosen: Score
     elapsed_s: float
     groups: tuple[str, ...]
 

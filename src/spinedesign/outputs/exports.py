@@ -35,7 +35,7 @@ from spinedesign.files.transaction import OutputSet
 from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table
 from spinedesign.files.names import file_stem, model_name, text_cells
 from spinedesign.robot.description import Robot
-from spinedesign.outputs.sheet import PLOT_FILES, build_spec, links_table
+from spinedesign.outputs.sheet import PLOT_FILES, build_spec, cut_table
 
 _EXTRUSION_SIDE_M = 0.02  # 20x20 T-slot
 _INERTIA_FLOOR = 1e-7  # kg m^2 on each principal axis, keeps every body's inertia positive definite
@@ -354,10 +354,10 @@ def _render(kind: str, robot: Robot, sizing: Sizing, scratch: Path) -> None:
         lines = bom_lines(robot, sizing)
         lines.to_csv(scratch / "bom.csv", index=False)
         sheets = {"bom": lines, "summary": bom_summary(lines), "joints": joint_table(robot, sizing),
-                  "links": links_table(robot, sizing), "mass_model": mass_table(robot, sizing)}
+                  "links": cut_table(robot, sizing), "mass_model": mass_table(robot, sizing)}
         _write_xlsx(scratch / "bom.xlsx", sheets)
     elif kind == "links":
-        links_table(robot, sizing).to_csv(scratch / "links.csv", index=False)
+        cut_table(robot, sizing).to_csv(scratch / "links.csv", index=False)
     elif kind == "urdf":
         (scratch / "robot.urdf").write_bytes(urdf_bytes(robot, sizing))
     elif kind == "mjcf":

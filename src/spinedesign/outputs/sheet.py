@@ -19,6 +19,7 @@ from markdown_it import MarkdownIt
 from matplotlib.figure import Figure
 
 from spinedesign import __version__
+from spinedesign.dimension.spine import link_kind
 from spinedesign.modes import of as mode_of
 from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table, payload_kg
 from spinedesign.files.names import markdown_code, markdown_text
@@ -88,7 +89,7 @@ def build_spec(robot: Robot, sizing: Sizing) -> SpecSheet:
     """The whole sheet for a sized design."""
     rec = robot.record
     joints = joint_table(robot, sizing)
-    links = links_table(robot, sizing)
+    links = cut_table(robot, sizing)
     lines = bom_lines(robot, sizing)
     summary = bom_summary(lines)
     hw = sizing.hardware
@@ -140,14 +141,14 @@ def _by_joint(joints: pd.DataFrame) -> pd.DataFrame:
     return t.reset_index(drop=True)
 
 
-def links_table(robot: Robot, sizing: Sizing) -> pd.DataFrame:
-    """Every link with its length, extrusion cut and the markers it carries."""
+def cut_table(robot: Robot, sizing: Sizing) -> pd.DataFrame:
+    """Every link with its length, extrusion cut and the markers it carries
+    (links.csv and the sheet's links section)."""
     cuts = cut_lengths_m(robot, sizing.hardware)
     link_of = robot.structure.link_of_marker
     rows = []
     for a, ((start, end, _, _), length) in enumerate(zip(robot.link_ends, robot.link_lengths_m)):
-        kind = "base" if a == 0 else ("top" if a == robot.n_joints else "link")
-        rows.append({"link": a, "kind": kind, "from": start, "to": end, "length_mm": round(float(length) * 1000, 2),
+        rows.append({"link": a, "kind": link_kind(a, robot.n_joints), "from": start, "to": end, "length_mm": round(float(length) * 1000, 2),
                      "cut_length_mm": round(float(cuts[a]) * 1000, 1),
                      "markers": "+".join(m for m, k in zip(robot.marker_names, link_of) if k == a)})
     return pd.DataFrame(rows)

@@ -55,7 +55,6 @@ from spinedesign.study.problem import ProblemSpec, parse_joint_range, problem_fr
 from spinedesign.study.study import Study, load_study
 from spinedesign.sweep import plots as sweep_plots
 
-#: Settings applied after the fit, so cases that differ only in them share a search.
 # --------------------------------------------------------------------------- #
 # Axes and their values
 # --------------------------------------------------------------------------- #

@@ -12,7 +12,7 @@ import pandas as pd
 
 from spinedesign.dimension.spine import Joint, SpineDesign, links_of
 from spinedesign.errors import ProblemError
-from spinedesign.kinematics.angles import SolverOptions, fit_chains
+from spinedesign.kinematics.angles import fit_chains
 from spinedesign.kinematics.chain import Chain, Structure, forward
 from spinedesign.modes.base import ErrorPlot, PointSet, Progress, subject_rms_columns, trial_angles
 from spinedesign.modes.paper.search import (SearchOptions, SearchResult, StructureScore, max_feasible_joints, rescore,
@@ -21,10 +21,9 @@ from spinedesign.study.problem import ProblemSpec
 from spinedesign.study.study import Study
 
 
-def search_options(study: Study, solver: SolverOptions | None = None) -> SearchOptions:
+def search_options(study: Study) -> SearchOptions:
     """The paper-mode search settings of a study, SI units."""
-    return SearchOptions(study.constraints, tolerance=study.spec.search.tolerance_pct / 100.0,
-                         solver=solver or SolverOptions())
+    return SearchOptions(study.constraints, tolerance=study.spec.search.tolerance_pct / 100.0)
 
 
 def make_design(score: StructureScore, names: tuple[str, ...], reference: np.ndarray,
