@@ -65,6 +65,7 @@ class Overrides:
     objective: str | None = None
     joints: str | None = None
     verify: bool | None = None
+    time_limit_s: float | None = None
     per_subject: bool | None = None
     catalog: str | None = None
 
@@ -142,7 +143,8 @@ def _apply(raw: dict, o: Overrides) -> tuple[dict, dict[str, str]]:
               ("reference", "rest_seconds", "--rest-seconds", o.rest_seconds), ("plane", "up", "--up", o.up),
               ("plane", "forward", "--forward", o.forward), ("search", "tolerance_pct", "--tolerance", o.tolerance_pct),
               ("search", "smooth", "--smooth", o.smooth), ("search", "joints", "--joints", o.joints),
-              ("search", "verify", "--verify", o.verify), ("search", "per_subject", "--per-subject", o.per_subject))
+              ("search", "verify", "--verify", o.verify), ("search", "per_subject", "--per-subject", o.per_subject),
+              ("search", "time_limit_s", "--time-limit", o.time_limit_s))
     for section, key, flag, value in copies:
         if value is not None:
             raw[section][key] = value

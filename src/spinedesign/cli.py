@@ -74,6 +74,7 @@ FLAGS: dict[str, str] = {
     "search.joints": "--joints",
     "search.verify": "--verify",
     "search.per_subject": "--per-subject",
+    "search.time_limit_s": "--time-limit",
     "hardware.catalog": "--catalog",
     # options of several commands
     "inputs.subject_per_file": "--subject-per-file",
@@ -117,6 +118,8 @@ def optimize(
                                                                          "count's best structure; reports the gap."),
     per_subject: Optional[bool] = typer.Option(None, "--per-subject/--no-per-subject",
                                                help="Also fit the chosen structure to each subject alone."),
+    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="Stop the design search after this "
+                                               "many seconds and report the proven gap per joint count [none]."),
     markers: Optional[str] = typer.Option(None, "--markers", help="Spine markers bottom to top, e.g. "
                                                                    "'SACR=mean(LPSI,RPSI),T10,C7'."),
     reference: Optional[str] = typer.Option(None, "--reference", help="Reference posture: mean, rest or "
@@ -157,7 +160,7 @@ def optimize(
                               units=units, subject_per_file=subject_per_file or None, tolerance_pct=tolerance,
                               mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
                               smooth=smooth, objective=objective, joints=joints, verify=verify,
-                              per_subject=per_subject, catalog=str(catalog) if catalog is not None else None)
+                              per_subject=per_subject, time_limit_s=time_limit, catalog=str(catalog) if catalog is not None else None)
     spec = api.build_problem(list(inputs or []), overrides)
     bar = _LazyBar()
     try:

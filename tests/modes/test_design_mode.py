@@ -247,7 +247,11 @@ def test_25_markers_find_the_planted_four_joints():
                          DesignSearchOptions(max_joints=4))
     assert res.best[4].structure == Structure(25, (3, 9, 15, 21))
     assert len(res.scores) == 12950
-    assert res.n_fitted < 50
+    assert res.exact and not any(s.status == "unsettled" for s in res.scores)
+    assert res.n_fitted < 200  # of 5,133 feasible: the tight bound excludes the rest
+    for s in res.scores:  # every structure left out is proven worse than its count's best
+        if s.status == "bounded out":
+            assert s.bound_m2 > res.best[s.n_joints].key_m2
 
 
 @pytest.mark.slow

@@ -122,6 +122,7 @@ class SearchSpec(_Strict):
     joints: str | None = None
     verify: bool = False
     per_subject: bool = False
+    time_limit_s: float | None = Field(default=None, gt=0, le=1e7)
 
     @field_validator("joints")
     @classmethod

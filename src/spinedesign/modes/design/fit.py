@@ -24,13 +24,13 @@ from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.modes.design.solvers import (Solution, _Model, dense_qp, frame_kernel, solve_ipopt, solve_schur,
                                               solve_worst_trial)
 from spinedesign.modes.design.statement import (Bands, DesignOptions, ParameterLayout, casadi_problem,
-                                                design_violations_of_centres, frame_residual, joint_speeds,
-                                                link_feasible, same_trial_steps, squared_errors)
+                                                design_violations_of_centres, feasible_link_pairs, frame_residual,
+                                                joint_speeds, link_feasible, same_trial_steps, squared_errors)
 from spinedesign.study.fitdata import FitData
 
 __all__ = [
     "GRID", "Bands", "DesignFit", "DesignOptions", "ParameterLayout", "Solution", "_Model", "casadi_problem",
-    "dense_qp", "design_violations_of_centres", "feasible_centres", "feasible_start", "fit_design",
+    "dense_qp", "design_violations_of_centres", "feasible_centres", "feasible_link_pairs", "feasible_start", "fit_design",
     "frame_kernel", "frame_residual", "joint_speeds", "link_feasible", "same_trial_steps", "solve_ipopt",
     "solve_schur", "solve_worst_trial", "start_chain",
 ]

@@ -3,7 +3,7 @@
 The chain's geometry (joint centres in bands inside the body, the marker
 shape) is fitted to the whole trajectory of every subject at once, with the
 robot's constraints; the search over structures is exact by branch and bound
-up to 12 markers (see :mod:`spinedesign.modes.design.search`).
+(see :mod:`spinedesign.modes.design.search`) unless a time limit stops it.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from spinedesign.study.problem import ProblemSpec
 from spinedesign.study.study import Study
 
 #: How a structure can be settled, in the order the summaries list them.
-SETTLEMENTS = ("fitted", "bounded out", "screened out", "infeasible")
+SETTLEMENTS = ("fitted", "bounded out", "unsettled", "infeasible")
 
 
 def design_options(study: Study) -> DesignSearchOptions:
@@ -37,7 +37,7 @@ def design_options(study: Study) -> DesignSearchOptions:
                            "constraints.max_speed_deg_s",
                            settings=("search.objective", "search.smooth", "constraints.max_speed_deg_s"))
     return DesignSearchOptions(max_joints=c.max_joints, design=fit, tolerance=s.tolerance_pct / 100.0,
-                               verify=s.verify)
+                               verify=s.verify, time_limit_s=s.time_limit_s)
 
 
 def speed_rate(study: Study) -> float | None:
@@ -170,7 +170,12 @@ class DesignMode:
                             "shape_weight": opts.shape_weight},
             "best": best,
             "search": {**{k.replace(" ", "_"): v for k, v in counts.items()},
-                       "exact": counts["screened out"] == 0,
+                       "exact": result.exact,
+                       "bound": "per link: free rigid body with a true rotation (tight tier) or a scaled one "
+                                "(cheap tier); the first link about a fixed point; the base exact",
+                       "gap_per_joint_count": {str(n): {k: round(v, 6) for k, v in g.items()}
+                                               for n, g in sorted(result.gaps().items())},
+                       "time_limit_s": result.options.time_limit_s,
                        "tie_tolerance": result.options.tie_tolerance,
                        "tie_rule": "largest link starts (the marker on a joint stays on the lower link)"},
             "choice": {"rule": "fewest joints whose best RMS is within tolerance of the best RMS at max_joints",

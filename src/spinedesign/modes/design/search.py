@@ -6,28 +6,50 @@ is fitted by :func:`spinedesign.modes.design.fit.fit_design`.
 
 Exact by branch and bound
 -------------------------
-A valid lower bound on any chain's error with a given structure: let each
-link's group of markers move as a free rigid body in every frame, ignoring
-that links share joints, and let the base markers be free fixed points. The
-chain is the same fit with more constraints, so it can only do worse. For a
-group whose markers are observed in frames ``t`` as complex numbers ``z_t``
-(centred in each frame), the best rigid fit with a free shape errs by at least
-``sum_t |z_t|^2 - lambda_max(sum_t z_t z_t^H)`` (Cauchy-Schwarz relaxes each
-frame's unit rotation to a scaled one; the bound is tight for rigid data).
-Frames where the group is incomplete are left out, which only lowers it.
+A structure's error is bounded below by relaxations of its chain, each of
+which can only fit better than the chain (the chain is the same fit with more
+constraints). Write each frame's markers as complex numbers ``z_t``; frames
+where a group is incomplete are left out of its bound, which only lowers it.
+All bounds hold for every geometry, so they bound the global optimum of the
+design fit, not only what a local solver finds.
 
-Per joint count, structures are fitted in increasing order of their bound
-until the next bound exceeds the best error found (plus the tie tolerance):
-every structure left is "bounded out" because its error cannot beat the best.
+* **Base** (markers below the first joint): they are fixed to the world, so
+  their best error is their spread about their mean (exact).
+* **A link as a free rigid body.** Let the link's markers move as one rigid
+  body with a free shape ``w`` in every frame, ignoring that links share
+  joints. Centring each frame removes the free translation; for rotations
+  ``|a_t| = 1`` the best shape is ``w = mean_t conj(a_t) z_t`` and the error is
+  ``E = sum_t |z_t|^2 - S^2 / T`` with ``S = max_{|v|=1} sum_t |v^H z_t|``.
+  - *Cheap tier*: ``S^2 <= T lambda_max(sum_t z_t z_t^H)`` (Cauchy-Schwarz;
+    it relaxes each rotation to a rotation with scale).
+  - *Tight tier*: for any ``mu_t > 0``, ``|x| <= (mu_t^2 + |x|^2) / (2 mu_t)``
+    gives ``S <= sum_t mu_t / 2 + lambda_max(sum_t z_t z_t^H / mu_t) / 2``;
+    with ``mu_t = |v^H z_t|`` at the ascent's ``v`` this is equal to ``S`` when
+    ``v`` is the global maximiser (then ``v`` is the top eigenvector of that
+    matrix), and an upper bound on ``S`` for any ``v``. The tight tier removes
+    the scale from every frame, which matters most with many markers per link.
+* **The first link** turns about a point fixed in the world: letting each of
+  its markers have its own fixed point and relaxing the rotation to a scaled
+  one gives the residual of the best rank-one approximation of its markers
+  centred over time, ``tr(C) - lambda_max(C)`` with ``C`` their covariance
+  over the frames. Its bound is the larger of this and the rigid bounds.
 
-Above 12 markers the bounds leave too many structures (with 25 markers and
-4 joints there are 12,950), so the survivors are first ranked by a fast
-fixed-geometry fit and only the best few per joint count are fitted in full;
-the others are reported as "screened out", i.e. not proven.
-The result is the structure that fitting all of them would return, at the
-same error, as long as each fit finds its structure's optimum; ``--verify``
-checks that with multi-starts, and the tests check the whole search against
-exhaustive enumeration.
+A structure's bound is the base's plus each link's: the chain's error is the
+sum of its links' errors, and each is at least its link's bound.
+
+Per joint count the search is best first: every structure sits in a heap
+under its cheap bound (all of them computed from one table of group bounds);
+the one on top gets its tight bound and goes back; one that comes to the top
+with its tight bound is fitted. When the top's bound exceeds the best error
+found (plus the tie tolerance), every structure left is "bounded out": its
+error cannot beat the best. Nothing is screened: a search that finishes is
+exact, in the sense that it returns the structure that fitting every
+structure would return, with the same error, as long as each fit finds its
+structure's optimum (``--verify`` checks that with multi-starts, and the
+tests check the whole search against exhaustive enumeration). With a time
+limit, the structures still in the heap when it passes are "unsettled", and
+each joint count reports the proven gap between its best error and the
+lowest bound left (:meth:`DesignSearchResult.gaps`).
 
 Ties
 ----
@@ -40,6 +62,7 @@ joint "at" marker k). Every tie is reported.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import time
 from dataclasses import dataclass, field, replace
@@ -49,11 +72,10 @@ from typing import Callable
 import numpy as np
 
 from spinedesign.errors import InfeasibleError, ProblemError
-from spinedesign.kinematics.angles import fit_chains
 from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.modes.base import best_per_count, choose, subject_correlation
-from spinedesign.modes.design.fit import (Bands, DesignFit, DesignOptions, feasible_start, fit_design,
-                                          link_feasible, start_chain)
+from spinedesign.modes.design.fit import (Bands, DesignFit, DesignOptions, feasible_link_pairs, feasible_start,
+                                          fit_design, link_feasible, start_chain)
 from spinedesign.study.fitdata import FitData
 
 log = logging.getLogger(__name__)
@@ -75,13 +97,10 @@ class DesignSearchOptions:
         Relative SSE within which two structures are tied.
     exhaustive : bool
         Fit every feasible structure (no bounding): for proofs and tests.
-    screen : bool | None
-        Rank the structures that the bounds cannot exclude by a fast
-        fixed-geometry fit (the paper-mode solver, centres mid-band, on at
-        most ``screen_frames`` frames) and fit only the ``screen_keep`` best
-        of each joint count in full; the rest are "screened out" (not proven).
-        None: on above 12 markers, where full enumeration is out of reach.
-    screen_keep, screen_frames : int
+    time_limit_s : float | None
+        Stop fitting when the search has run this long (after at least one
+        fit per joint count); the structures left are "unsettled" and each
+        joint count reports its certified gap (:meth:`DesignSearchResult.gaps`).
     verify : bool
         Multi-start check of each joint count's best structure.
     n_verify_starts : int
@@ -94,9 +113,7 @@ class DesignSearchOptions:
     tolerance: float = 0.10
     tie_tolerance: float = 1e-3
     exhaustive: bool = False
-    screen: bool | None = None
-    screen_keep: int = 6
-    screen_frames: int = 2000
+    time_limit_s: float | None = None
     verify: bool = False
     n_verify_starts: int = 4
     seed: int = 0
@@ -123,7 +140,7 @@ class DesignScore:
 
     structure: Structure
     label: str
-    status: str  # "fitted", "bounded out", "screened out" or "infeasible"
+    status: str  # "fitted", "bounded out", "unsettled" (a time limit stopped the search) or "infeasible"
     bound_m2: float  # lower bound on its SSE
     fit: DesignFit | None = None
     subject_mse_m2: dict[str, float] = field(default_factory=dict)
@@ -162,6 +179,26 @@ class DesignSearchResult:
     def n_fitted(self) -> int:
         return sum(s.status == "fitted" for s in self.scores)
 
+    @property
+    def exact(self) -> bool:
+        """Whether every structure was fitted, bounded out or infeasible."""
+        return not any(s.status == "unsettled" for s in self.scores)
+
+    def gaps(self) -> dict[int, dict[str, float]]:
+        """Per joint count: the best error found, the proven lower bound on
+        any structure's error (the best found, or the lowest bound of an
+        unsettled structure) and the gap between them, in RMS mm and relative
+        SSE (0 when the count's search finished)."""
+        out = {}
+        for n, best in self.best.items():
+            open_bounds = [s.bound_m2 for s in self.scores if s.n_joints == n and s.status == "unsettled"]
+            lower = min([best.key_m2] + open_bounds)
+            rms_best = np.sqrt(best.key_m2 / self.n_samples) * 1000
+            out[n] = {"best_rms_mm": float(rms_best), "bound_rms_mm": float(np.sqrt(lower / self.n_samples) * 1000),
+                      "gap_mm": float(rms_best - np.sqrt(lower / self.n_samples) * 1000),
+                      "gap_rel": float((best.key_m2 - lower) / best.key_m2), "unsettled": len(open_bounds)}
+        return out
+
     def subject_correlation(self) -> dict | None:
         """Pearson and Spearman correlation of the per-structure errors of the
         first two subjects (the paper's Fig. 8b), over the fitted structures."""
@@ -172,11 +209,25 @@ class DesignSearchResult:
 # --------------------------------------------------------------------------- #
 # Lower bounds.
 # --------------------------------------------------------------------------- #
+#: Ascent steps of the rigid bound's rotation direction (each is one pass over
+#: the group's frames; the bound is valid after any number of them).
+EXACT_ASCENT_STEPS = 8
+
+
 class GroupBounds:
     """Lower bounds on the SSE of contiguous marker groups, m^2.
 
-    ``rigid(g, h)``: markers g..h-1 moving as one free rigid body with a free
-    shape; ``fixed(h)``: markers 0..h-1 as free fixed points (the base).
+    Two tiers, each a proven lower bound (see the module docstring):
+
+    * the cheap tier, for every structure at once: ``rigid(g, h)`` (markers
+      g..h-1 as a free rigid body whose rotation is relaxed to a rotation
+      and scale) and ``pivot(g, h)`` (the first link, turning about a point
+      fixed in the world, relaxed the same way);
+    * the tight tier, for the structures the cheap tier cannot exclude:
+      ``rigid_exact(g, h)``, the free rigid body with a true rotation, by a
+      dual bound that is tight at the rigid fit's optimum.
+
+    ``fixed(h)``: markers 0..h-1 as free fixed points (the base).
     """
 
     def __init__(self, data: FitData):
@@ -185,40 +236,111 @@ class GroupBounds:
         self.complete = bool(self.obs.all())
         if self.complete:
             self.second = self.z.T @ self.z.conj()  # (M, M): sum_t z z^H
+            self.total = self.z.sum(0)  # (M,)
         w = data.weights
         n = np.maximum(w.sum(0), 1)
         mean = (self.z * w).sum(0) / n
         spread = (np.abs(self.z - mean) ** 2 * w).sum(0)
         self._fixed = np.r_[0.0, np.cumsum(spread)]
-        self._cache: dict[tuple[int, int], float] = {}
+        self._cache: dict[tuple[str, int, int], float] = {}
 
     def fixed(self, stop: int) -> float:
         return float(self._fixed[stop])
 
-    def rigid(self, first: int, stop: int) -> float:
-        key = (first, stop)
+    def _cached(self, kind: str, first: int, stop: int, fn) -> float:
+        key = (kind, first, stop)
         if key not in self._cache:
-            self._cache[key] = self._rigid(first, stop)
+            self._cache[key] = fn(first, stop)
         return self._cache[key]
+
+    def rigid(self, first: int, stop: int) -> float:
+        return self._cached("rigid", first, stop, self._rigid)
+
+    def pivot(self, first: int, stop: int) -> float:
+        return self._cached("pivot", first, stop, self._pivot)
+
+    def rigid_exact(self, first: int, stop: int) -> float:
+        return self._cached("exact", first, stop, self._rigid_exact)
+
+    def _gram(self, first: int, stop: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """``sum_t z_t z_t^H`` and ``sum_t z_t`` of the group over the frames
+        where all of it is observed, and how many frames those are."""
+        if self.complete:
+            return self.second[first:stop, first:stop], self.total[first:stop], self.z.shape[0]
+        keep = self.obs[:, first:stop].all(1)
+        zg = self.z[keep, first:stop]
+        return zg.T @ zg.conj(), zg.sum(0), int(keep.sum())
+
+    @staticmethod
+    def _residual(w: np.ndarray) -> float:
+        """Trace minus largest eigenvalue of a Hermitian matrix (>= 0)."""
+        w = 0.5 * (w + w.conj().T)
+        return float(max(np.trace(w).real - np.linalg.eigvalsh(w)[-1], 0.0))
 
     def _rigid(self, first: int, stop: int) -> float:
         m = stop - first
         if m < 2:
             return 0.0
-        if self.complete:
-            w = self.second[first:stop, first:stop]
-        else:
-            keep = self.obs[:, first:stop].all(1)
-            zg = self.z[keep, first:stop]
-            w = zg.T @ zg.conj()
+        w, _, _ = self._gram(first, stop)
         centre = np.eye(m) - 1.0 / m
-        zz = centre @ w @ centre
-        zz = 0.5 * (zz + zz.conj().T)
-        return float(max(np.trace(zz).real - np.linalg.eigvalsh(zz)[-1], 0.0))
+        return self._residual(centre @ w @ centre)
 
-    def structure(self, s: Structure) -> float:
-        bounds = list(s.starts) + [s.n_markers]
-        return self.fixed(s.starts[0]) + sum(self.rigid(bounds[a], bounds[a + 1]) for a in range(s.n_joints))
+    def _pivot(self, first: int, stop: int) -> float:
+        w, total, count = self._gram(first, stop)
+        if count == 0:
+            return 0.0
+        return self._residual(w - np.outer(total, total.conj()) / count)
+
+    def _rigid_exact(self, first: int, stop: int) -> float:
+        if stop - first < 2:
+            return 0.0
+        keep = self.obs[:, first:stop].all(1)
+        zg = self.z[keep, first:stop]
+        if zg.shape[0] == 0:
+            return 0.0
+        zg = zg - zg.mean(1, keepdims=True)  # the free translation of each frame
+        energy = float((np.abs(zg) ** 2).sum())
+        v = np.linalg.eigh(zg.T @ zg.conj())[1][:, -1]  # the relaxed optimum starts the ascent
+        for _ in range(EXACT_ASCENT_STEPS):
+            p = zg @ v.conj()
+            v = zg.T @ (p.conj() / np.maximum(np.abs(p), 1e-300))
+            v = v / max(np.linalg.norm(v), 1e-300)
+        mu = np.maximum(np.abs(zg @ v.conj()), 1e-12 * np.sqrt(energy / zg.shape[0]) + 1e-300)
+        weighted = (zg.T / mu) @ zg.conj()
+        weighted = 0.5 * (weighted + weighted.conj().T)
+        s_max = 0.5 * mu.sum() + 0.5 * np.linalg.eigvalsh(weighted)[-1]
+        return float(max(energy - s_max ** 2 / zg.shape[0], 0.0))
+
+    def first_link(self, first: int, stop: int, tight: bool) -> float:
+        """The first link's bound: the best of the free rigid body and the
+        relaxed pivot (it turns about a point fixed in the world)."""
+        out = max(self.rigid(first, stop), self.pivot(first, stop))
+        return max(out, self.rigid_exact(first, stop)) if tight else out
+
+    def link(self, first: int, stop: int, tight: bool) -> float:
+        out = self.rigid(first, stop)
+        return max(out, self.rigid_exact(first, stop)) if tight else out
+
+    def structure(self, s: Structure, tight: bool = False) -> float:
+        """A lower bound on the SSE of any chain with structure ``s``, m^2."""
+        b = list(s.starts) + [s.n_markers]
+        return (self.fixed(s.starts[0]) + self.first_link(b[0], b[1], tight)
+                + sum(self.link(b[a], b[a + 1], tight) for a in range(1, s.n_joints)))
+
+    def cheap(self, starts: np.ndarray, n_markers: int) -> np.ndarray:
+        """The cheap tier of every structure at once: ``starts`` (S, n) -> (S,) m^2."""
+        m = n_markers
+        rigid = np.zeros((m + 1, m + 1))
+        first = np.zeros((m + 1, m + 1))
+        for g in range(1, m):
+            for h in range(g + 1, m + 1):
+                rigid[g, h] = self.rigid(g, h)
+                first[g, h] = self.fixed(g) + max(rigid[g, h], self.pivot(g, h))
+        ends = np.concatenate([starts, np.full((len(starts), 1), m)], axis=1)
+        out = first[ends[:, 0], ends[:, 1]]
+        for a in range(1, starts.shape[1]):
+            out = out + rigid[ends[:, a], ends[:, a + 1]]
+        return out
 
 
 # --------------------------------------------------------------------------- #
@@ -255,6 +377,11 @@ def check_joint_count(rest: np.ndarray, names: tuple[str, ...], options: DesignS
             settings=("constraints.max_joints", "constraints.min_link_mm"))
 
 
+def _structures_of(m: int, n: int) -> np.ndarray:
+    """Every structure of n joints on m markers as link starts, (C(m-1, n), n), in lexicographic order."""
+    return np.array(list(combinations(range(1, m), n)), dtype=np.int64).reshape(-1, n)
+
+
 def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[str, ...], rest: np.ndarray,
                    names: tuple[str, ...], options: DesignSearchOptions,
                    progress: Callable[[int, int], None] | None = None,
@@ -279,28 +406,29 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
         The sampling rate, for a maximum joint speed.
     """
     t0 = time.perf_counter()
+    deadline = None if options.time_limit_s is None else t0 + options.time_limit_s
     rest = np.asarray(rest, dtype=float)
     m = len(rest)
     bounds = GroupBounds(data)
     if structures is not None:
-        per_count = [[s] for s in structures]
-        options = replace(options, exhaustive=True)
         for s in structures:
             if not link_feasible(s, rest, options.design):
                 raise InfeasibleError(f"search.joints {s.label(names)}: no centres in the bands are "
                                       f"{options.design.min_link_m * 1000:g} mm apart", settings=("search.joints",))
+        per_count = [np.array([s.starts]) for s in structures]
+        options = replace(options, exhaustive=True)
     else:
         check_joint_count(rest, names, options)
-        per_count = [[Structure(m, s) for s in combinations(range(1, m), n)]
-                     for n in range(1, options.max_joints + 1)]
+        per_count = [_structures_of(m, n) for n in range(1, options.max_joints + 1)]
+    pairs = feasible_link_pairs(rest, options.design)
     total = sum(len(c) for c in per_count)
     done = 0
     scores: list[DesignScore] = []
-    for group in per_count:
-        settled = _search_count(group, data, subject_of_frame, subjects, rest, names, bounds, options,
-                                lambda k: progress(done + k, total) if progress else None, rate_hz)
+    for starts in per_count:
+        settled = _search_count(starts, data, subject_of_frame, subjects, rest, names, bounds, pairs, options,
+                                lambda k: progress(done + k, total) if progress else None, rate_hz, deadline)
         scores.extend(settled)
-        done += len(group)
+        done += len(starts)
         if progress:
             progress(done, total)
     best = _best_per_count(scores, options.tie_tolerance)
@@ -314,46 +442,69 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
     return DesignSearchResult(tuple(scores), best, chosen, options, time.perf_counter() - t0, rest, subjects)
 
 
-def _search_count(structures: list[Structure], data: FitData, subject_of_frame, subjects, rest, names,
-                  bounds: GroupBounds, options: DesignSearchOptions, progress,
-                  rate_hz: float | None = None) -> list[DesignScore]:
-    feasible = [link_feasible(s, rest, options.design) for s in structures]
-    lower = np.array([bounds.structure(s) if ok else np.inf for s, ok in zip(structures, feasible)])
-    order = np.argsort(lower, kind="stable")
-    screen = options.screen if options.screen is not None else rest.shape[0] > 12
-    keep = None
-    if screen and not options.exhaustive:
-        candidates = [k for k in order if feasible[k]]
-        upper = screening_errors([structures[k] for k in candidates], data, rest, options)
-        keep = {candidates[j] for j in np.argsort(upper, kind="stable")[:options.screen_keep]}
-        order = [candidates[j] for j in np.argsort(upper, kind="stable")] + [k for k in order if not feasible[k]]
-    settled: dict[int, DesignScore] = {}
+def _search_count(starts: np.ndarray, data: FitData, subject_of_frame, subjects, rest, names,
+                  bounds: GroupBounds, pairs: np.ndarray, options: DesignSearchOptions, progress,
+                  rate_hz: float | None, deadline: float | None) -> list[DesignScore]:
+    """Settle every structure of one joint count (rows of ``starts``).
+
+    Best first: a heap holds each structure under its best bound so far; the
+    cheap tier is known for all, the tight tier is computed when a structure
+    first reaches the top, and a structure is fitted when it reaches the top
+    with its tight bound. Once the top's bound exceeds the best error found
+    (plus the tie tolerance) every structure left is bounded out. A passed
+    deadline leaves the rest "unsettled" (after at least one fit).
+    """
+    m = int(rest.shape[0])
+    structures = [Structure(m, tuple(int(g) for g in row)) for row in starts]
+    n = starts.shape[1]
+    feasible = pairs[starts[:, :-1], starts[:, 1:]].all(axis=1) if n > 1 else np.ones(len(starts), dtype=bool)
+    cheap = np.full(len(starts), np.inf)
+    cheap[feasible] = bounds.cheap(starts[feasible], m)
+    status = {int(k): "infeasible" for k in np.flatnonzero(~feasible)}
+    bound = cheap.copy()
+    heap = [(float(cheap[k]), 0, int(k)) for k in np.flatnonzero(feasible)]
+    heapq.heapify(heap)
+    fits: dict[int, DesignFit] = {}
     incumbent = np.inf
-    for rank, k in enumerate(order):
+    keys: dict[int, float] = {}
+    while heap:
+        value, tier, k = heapq.heappop(heap)
+        if not options.exhaustive and value > incumbent * (1 + options.tie_tolerance):
+            heapq.heappush(heap, (value, tier, k))
+            break
+        if tier == 0 and not options.exhaustive:
+            bound[k] = max(value, bounds.structure(structures[k], tight=True))
+            heapq.heappush(heap, (float(bound[k]), 1, k))
+            continue
+        if deadline is not None and fits and time.perf_counter() > deadline:
+            heapq.heappush(heap, (value, tier, k))
+            break
         s = structures[k]
-        if not feasible[k]:
-            settled[k] = DesignScore(s, s.label(names), "infeasible", float("inf"))
-            continue
-        if not options.exhaustive and lower[k] > incumbent * (1 + options.tie_tolerance):
-            settled[k] = DesignScore(s, s.label(names), "bounded out", float(lower[k]))
-            continue
-        if keep is not None and k not in keep:
-            settled[k] = DesignScore(s, s.label(names), "screened out", float(lower[k]))
-            continue
         start = feasible_start(s, rest, options.design, start_chain(s, rest, options.design, 0.5, 0.5))
         if start is None:
-            settled[k] = DesignScore(s, s.label(names), "infeasible", float(lower[k]))
+            status[k] = "infeasible"
+            bound[k] = np.inf
             continue
         fit = fit_design(s, data, rest, options.design, starts=(start,), rate_hz=rate_hz)
-        if fit.sse_m2 < lower[k] * (1 - 1e-9):
-            log.warning("structure %s: fit %.6g below its bound %.6g", s.label(names), fit.sse_m2, lower[k])
-        key = search_key(fit, options.design)
-        settled[k] = DesignScore(s, s.label(names), "fitted", float(lower[k]), fit,
-                                 subject_errors(fit, data, subject_of_frame, subjects), key_m2=key)
-        incumbent = min(incumbent, key)
+        if fit.sse_m2 < bound[k] * (1 - 1e-9):
+            log.warning("structure %s: fit %.6g below its bound %.6g", s.label(names), fit.sse_m2, bound[k])
+        fits[k] = fit
+        keys[k] = search_key(fit, options.design)
+        status[k] = "fitted"
+        incumbent = min(incumbent, keys[k])
         if progress:
-            progress(rank + 1)
-    return [settled[k] for k in range(len(structures))]
+            progress(len(fits))
+    for value, tier, k in heap:
+        bound[k] = value
+        status[k] = "bounded out" if value > incumbent * (1 + options.tie_tolerance) else "unsettled"
+    out = []
+    for k, s in enumerate(structures):
+        if status[k] == "fitted":
+            out.append(DesignScore(s, s.label(names), "fitted", float(bound[k]), fits[k],
+                                   subject_errors(fits[k], data, subject_of_frame, subjects), key_m2=keys[k]))
+        else:
+            out.append(DesignScore(s, s.label(names), status[k], float(bound[k])))
+    return out
 
 
 def search_key(fit: DesignFit, options: DesignOptions) -> float:
@@ -363,25 +514,6 @@ def search_key(fit: DesignFit, options: DesignOptions) -> float:
     if options.objective == "worst_trial":
         return fit.objective * fit.n_samples
     return fit.sse_m2
-
-
-def screening_errors(structures: list[Structure], data: FitData, rest: np.ndarray,
-                     options: DesignSearchOptions) -> np.ndarray:
-    """Each structure's SSE per sample with fixed geometry (rest shape,
-    centres mid-band) on evenly spaced frames: the paper-mode solver, all
-    structures of a joint count in one batch. A ranking, not a bound."""
-    if not structures:
-        return np.zeros(0)
-    step = max(1, data.n_frames // options.screen_frames)
-    sub = data.subset(np.arange(0, data.n_frames, step))
-    n = structures[0].n_joints
-    lo, hi = options.design.constraints.joint_bounds(n)
-    chains = [start_chain(s, rest, options.design, 0.5, 0.5) for s in structures]
-    out = []
-    for k in range(0, len(chains), 512):  # bounded memory
-        out.extend(f.mse_m2 for f in fit_chains([Chain(c.structure, c.centres, c.shape) for c in chains[k:k + 512]],
-                                                sub, lo, hi))
-    return np.array(out)
 
 
 def subject_errors(fit: DesignFit, data: FitData, subject_of_frame: np.ndarray, subjects) -> dict[str, float]:

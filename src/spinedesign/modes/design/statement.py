@@ -286,6 +286,21 @@ class Bands:
         return np.array(rows).reshape(-1, n_theta), np.array(h)
 
 
+def feasible_link_pairs(rest: np.ndarray, options: DesignOptions) -> np.ndarray:
+    """``ok[g, h]``: whether joints whose links start at markers g < h can be
+    consecutive, i.e. their bands have points ``min_link`` apart (the test of
+    :func:`link_feasible` for every pair at once), shape (M, M)."""
+    m = len(rest)
+    starts = tuple(range(1, m))
+    bands = Bands.of(Structure(m, starts), rest, options.max_depth_m)
+    corners = np.stack([bands.point(np.full(m - 1, s), np.full(m - 1, d))
+                        for s in (0.0, 1.0) for d in (0.0, options.max_depth_m)], axis=1)  # (M-1, 4, 2)
+    gap = np.linalg.norm(corners[:, None, :, None, :] - corners[None, :, None, :, :], axis=-1).max(axis=(2, 3))
+    ok = np.zeros((m, m), dtype=bool)
+    ok[1:, 1:] = gap >= options.min_link_m - 1e-12
+    return ok
+
+
 def link_feasible(structure: Structure, rest: np.ndarray, options: DesignOptions) -> bool:
     """Whether the min-link constraint can be met between every pair of
     consecutive bands (a necessary condition, exact for 2 joints): the largest

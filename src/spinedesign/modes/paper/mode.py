@@ -52,9 +52,10 @@ class PaperMode:
 
     def check(self, spec: ProblemSpec) -> None:
         s = spec.search
-        if s.joints or s.verify or s.per_subject:
-            raise ProblemError("search.joints, search.verify and search.per_subject need search.mode design",
-                               settings=("search.joints", "search.verify", "search.per_subject", "search.mode"))
+        if s.joints or s.verify or s.per_subject or s.time_limit_s is not None:
+            raise ProblemError("search.joints, search.verify, search.per_subject and search.time_limit_s need "
+                               "search.mode design", settings=("search.joints", "search.verify", "search.per_subject",
+                                                               "search.time_limit_s", "search.mode"))
 
     def most_joints(self, study: Study) -> int:
         return min(study.constraints.max_joints, len(study.marker_names) - 1,
