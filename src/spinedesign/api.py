@@ -189,6 +189,7 @@ class OptimizeOutcome:
     written: tuple[Path, ...]
     sizing: Sizing | None = None
     settled: dict[str, int] = field(default_factory=dict)  # structures per way of settling them ({}: all fitted)
+    optimality: str = ""  # what is proven about the design (one line)
 
 
 def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
@@ -210,8 +211,9 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
         render_outputs(outputs.scratch, study, result, design, record)
         render_exports(robot, sizing, ["all"], outputs.scratch)
         written = outputs.commit()
-    return OptimizeOutcome(study, result, design, out, tuple(written), sizing,
-                           mode_of(spec.search.mode).settled(result))
+    mode = mode_of(spec.search.mode)
+    return OptimizeOutcome(study, result, design, out, tuple(written), sizing, mode.settled(result),
+                           mode.optimality(result)["claim"])
 
 
 def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjects: str = "all",

@@ -216,6 +216,8 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
     links = ", ".join(f"{esc(link.start)}-{esc(link.end)} {link.length_m * 1000:.0f} mm" for link in d.links)
     out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{esc(d.label)}[/], RMS {d.rms_m * 1000:.3f} mm; "
                       f"links {links}")
+    if o.optimality:
+        out_console.print(f"optimality: {o.optimality}", markup=False, highlight=False)
     if o.sizing is not None:
         _print_sizing(o.sizing)
     out_console.print(f"wrote {len(o.written)} files to {o.out}/", markup=False)

@@ -390,6 +390,16 @@ def _multistart(bt: _Batch, u: np.ndarray, energy: np.ndarray, conv: np.ndarray,
     return u, conv, improved, np.maximum(energy - best, 0.0)
 
 
+def with_angles(fit: FitResult, data: FitData, q: np.ndarray) -> FitResult:
+    """``fit`` with other angles (T, n) for the same chain, rescored (its
+    convergence and restart counts kept): for angles repaired frame by frame."""
+    conv = np.ones(data.n_frames, dtype=bool)
+    conv[:fit.n_unconverged] = False
+    out = _result(fit.chain, data, np.asarray(q, float), conv, fit.iterations, np.zeros(data.n_frames, dtype=bool),
+                  np.zeros(data.n_frames))
+    return replace(out, restart_improved_frames=fit.restart_improved_frames, restart_gain_m2=fit.restart_gain_m2)
+
+
 def _result(chain: Chain, data: FitData, q: np.ndarray, conv: np.ndarray, iters: int,
             improved: np.ndarray, gain: np.ndarray) -> FitResult:
     """Score a solution with the chain's own forward kinematics."""

@@ -25,6 +25,7 @@ import pandas as pd
 
 from spinedesign.dimension.spine import SpineDesign
 from spinedesign.errors import ProblemError
+from spinedesign.kinematics.certificate import CertificateSummary
 from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.study.problem import ProblemSpec
 from spinedesign.study.study import Study
@@ -126,6 +127,11 @@ class Mode(Protocol):
     def settled(self, result: ModeResult) -> dict[str, int]:
         """How many structures were settled in each way ({} where every one is fitted)."""
 
+    def optimality(self, result: ModeResult) -> dict:
+        """What is proven about the chosen design: ``claim`` (one line for
+        the summary), ``angles`` (its certificate, or None) and ``search``
+        (how the structure choice is settled)."""
+
     def error_plot(self, result: ModeResult) -> ErrorPlot:
         """The error-against-joints plot's content."""
 
@@ -140,6 +146,29 @@ class Mode(Protocol):
 
 
 S = TypeVar("S")
+
+
+def certificate_columns(c: CertificateSummary | None) -> dict:
+    """structures.csv's certificate columns of one structure's fit: whether
+    every frame's angles are certified globally optimal, how many are, and
+    the largest per-frame RMS gap (mm) to the best possible angles; blank
+    where the fit has no certificate."""
+    if c is None:
+        return {"certified": "", "certified_frames": np.nan, "certificate_gap_mm": np.nan}
+    return {"certified": c.all_certified, "certified_frames": c.certified, "certificate_gap_mm": c.max_gap_mm}
+
+
+def optimality_claim(c: CertificateSummary | None, geometry: str, missing: str = "") -> str:
+    """The summary's line on the chosen fit's angles: "certified optimal"
+    only when every frame is."""
+    if c is None:
+        return f"angles not certified: {missing}"
+    how = "Lagrangian dual check" + (f", SDP relaxation on {c.sdp_frames} frame(s)" if c.sdp_frames else "")
+    if c.all_certified:
+        return f"angles certified optimal in all {c.frames} frames for {geometry} ({how})"
+    gap = f"{c.rms_gap_mm:.3g} mm" if np.isfinite(c.rms_gap_mm) else "unbounded"
+    return (f"angles certified in {c.certified} of {c.frames} frames for {geometry}: the RMS is at most {gap} "
+            f"above the optimum ({how})")
 
 
 def best_per_count(scores: Iterable[S], key: Callable[[S], float | None], tie_tolerance: float,

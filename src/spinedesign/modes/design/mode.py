@@ -17,7 +17,8 @@ import pandas as pd
 from spinedesign.dimension.spine import Joint, SpineDesign, links_of
 from spinedesign.errors import InfeasibleError, ProblemError
 from spinedesign.kinematics.chain import Chain, Structure, forward
-from spinedesign.modes.base import ErrorPlot, PointSet, Progress, parse_joints, subject_rms_columns, trial_angles
+from spinedesign.modes.base import (ErrorPlot, PointSet, Progress, certificate_columns, optimality_claim, parse_joints,
+                                    subject_rms_columns, trial_angles)
 from spinedesign.modes.design.fit import DesignOptions, design_violations_of_centres, fit_design, joint_speeds
 from spinedesign.modes.design.search import (DesignSearchOptions, DesignSearchResult, check_joint_count, restrict,
                                              search_designs)
@@ -139,6 +140,7 @@ class DesignMode:
                 "tied_with": ";".join(best.tied_with) if is_best else "",
                 "centres_mm": (json.dumps(np.round(f.chain.centres * 1000 - result.rest[0] * 1000, 2).tolist())
                                if f is not None else ""),
+                **certificate_columns(s.certificate),
                 **subject_rms_columns(s.subject_mse_m2),
             })
         return pd.DataFrame(rows)
@@ -181,6 +183,7 @@ class DesignMode:
             "choice": {"rule": "fewest joints whose best RMS is within tolerance of the best RMS at max_joints",
                        "tolerance_pct": result.options.tolerance * 100},
             "verification": _verification(design.score.verification),
+            "optimality": self.optimality(result),
             "subject_correlation": result.subject_correlation(),
             "per_subject": {k: {"rms_mm": round(f.rms_m * 1000, 4),
                                 "centres_mm": np.round((f.chain.centres - origin) * 1000, 2).tolist()}
@@ -201,6 +204,20 @@ class DesignMode:
 
     def settled(self, result: DesignSearchResult) -> dict[str, int]:
         return {k: sum(s.status == k for s in result.scores) for k in SETTLEMENTS}
+
+    def optimality(self, result: DesignSearchResult) -> dict:
+        c = result.chosen.certificate
+        claim = optimality_claim(c, "the fitted geometry", "a speed limit or smoothness couples the frames")
+        if result.exact:
+            search = ("exact: every structure was fitted or bounded out by a proven lower bound on its error "
+                      "over all geometries; each fit's geometry is a local optimum (checked by --verify's "
+                      "multi-starts, not proven)")
+        else:
+            worst = max(g["gap_mm"] for g in result.gaps().values())
+            search = (f"not exact: the time limit left structures unsettled; the best of each joint count is within "
+                      f"{worst:.3g} mm RMS of the proven bound")
+        return {"claim": f"{claim}; search {search.split(':')[0]}", "angles": None if c is None else c.as_record(),
+                "angles_cover": "the joint angles for the fitted geometry, frame by frame", "search": search}
 
     def error_plot(self, result: DesignSearchResult) -> ErrorPlot:
         rng = np.random.default_rng(0)

@@ -72,6 +72,7 @@ from typing import Callable
 import numpy as np
 
 from spinedesign.errors import InfeasibleError, ProblemError
+from spinedesign.kinematics.certificate import CertificateSummary, certify
 from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.modes.base import best_per_count, choose, subject_correlation
 from spinedesign.modes.design.fit import (Bands, DesignFit, DesignOptions, feasible_link_pairs, feasible_start,
@@ -147,6 +148,7 @@ class DesignScore:
     tied_with: tuple[str, ...] = ()
     verification: Verification | None = None
     key_m2: float = float("nan")  # what the search ranks by (see search_key)
+    certificate: CertificateSummary | None = None  # the angles' per-frame optimality for the fitted geometry
 
     @property
     def n_joints(self) -> int:
@@ -435,6 +437,8 @@ def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[
     if options.verify:
         best = {n: verify_score(score, data, subject_of_frame, subjects, rest, options, rate_hz)
                 for n, score in best.items()}
+    best = {n: replace(score, certificate=angle_certificate(score.fit, data, options.design, sdp=True))
+            for n, score in best.items()}
     scores = [_as_best(s, best) for s in scores]
     if not best:
         raise InfeasibleError("no structure meets the constraints")
@@ -501,10 +505,24 @@ def _search_count(starts: np.ndarray, data: FitData, subject_of_frame, subjects,
     for k, s in enumerate(structures):
         if status[k] == "fitted":
             out.append(DesignScore(s, s.label(names), "fitted", float(bound[k]), fits[k],
-                                   subject_errors(fits[k], data, subject_of_frame, subjects), key_m2=keys[k]))
+                                   subject_errors(fits[k], data, subject_of_frame, subjects), key_m2=keys[k],
+                                   certificate=angle_certificate(fits[k], data, options.design, sdp=False)))
         else:
             out.append(DesignScore(s, s.label(names), status[k], float(bound[k])))
     return out
+
+
+def angle_certificate(fit: DesignFit, data: FitData, options: DesignOptions, sdp: bool) -> CertificateSummary | None:
+    """The per-frame global-optimality certificate of a fit's angles for its
+    fitted geometry (:mod:`spinedesign.kinematics.certificate`), or None when
+    a speed limit or smoothness couples the frames (then no frame is a
+    problem of its own)."""
+    if options.smooth_weight > 0 or options.max_speed_rad_s is not None:
+        return None
+    lo, hi = options.constraints.joint_bounds(fit.structure.n_joints)
+    # The fit meets its bounds to the solver's tolerance; the certificate
+    # wants them exactly (a cost outside them could undercut the optimum).
+    return CertificateSummary.pooled([certify(fit.chain, data, np.clip(fit.q, lo, hi), lo, hi, sdp=sdp)])
 
 
 def search_key(fit: DesignFit, options: DesignOptions) -> float:

@@ -14,7 +14,8 @@ from spinedesign.dimension.spine import Joint, SpineDesign, links_of
 from spinedesign.errors import ProblemError
 from spinedesign.kinematics.angles import fit_chains
 from spinedesign.kinematics.chain import Chain, Structure, forward
-from spinedesign.modes.base import ErrorPlot, PointSet, Progress, subject_rms_columns, trial_angles
+from spinedesign.modes.base import (ErrorPlot, PointSet, Progress, certificate_columns, optimality_claim,
+                                    subject_rms_columns, trial_angles)
 from spinedesign.modes.paper.search import (SearchOptions, SearchResult, StructureScore, max_feasible_joints, rescore,
                                             search_structures)
 from spinedesign.study.problem import ProblemSpec
@@ -91,6 +92,7 @@ class PaperMode:
                 "verified": s.verified,
                 "restart_improved_frames": f.restart_improved_frames,
                 "best_for_n": result.best.get(s.n_joints) is s,
+                **certificate_columns(s.certificate),
                 **subject_rms_columns(s.subject_mse_m2),
             })
         return pd.DataFrame(rows)
@@ -106,6 +108,7 @@ class PaperMode:
                        "tolerance_pct": result.options.tolerance * 100,
                        "max_feasible_joints": result.max_feasible_joints},
             "subject_correlation": result.subject_correlation(),
+            "optimality": self.optimality(result),
             "solver": {"method": "per-frame projected Newton on the reduced trigonometric cost",
                        "converged": fit.converged,
                        "unconverged_frames": fit.n_unconverged,
@@ -129,6 +132,14 @@ class PaperMode:
 
     def settled(self, result: SearchResult) -> dict[str, int]:
         return {}
+
+    def optimality(self, result: SearchResult) -> dict:
+        c = result.chosen.certificate
+        return {"claim": optimality_claim(c, "the links copied from each subject's posture"),
+                "angles": None if c is None else c.as_record(),
+                "search": f"every structure fitted (no bounding); the structures within "
+                          f"{result.options.verify_margin:.0%} of each count's best re-fitted from multi-starts and "
+                          f"certified frame by frame"}
 
     def error_plot(self, result: SearchResult) -> ErrorPlot:
         rng = np.random.default_rng(0)

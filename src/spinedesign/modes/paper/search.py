@@ -22,7 +22,9 @@ import numpy as np
 from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.errors import InfeasibleError, ProblemError
 from spinedesign.modes.base import best_per_count, choose, subject_correlation
-from spinedesign.kinematics.angles import ErrorSummary, FitResult, GroupRotations, SolverOptions, fit_chains
+from spinedesign.kinematics.angles import (ErrorSummary, FitResult, GroupRotations, SolverOptions, fit_chains,
+                                           with_angles)
+from spinedesign.kinematics.certificate import CertificateSummary, certify, certify_many, repair
 from spinedesign.study.fitdata import Group
 from spinedesign.study.settings import Constraints
 
@@ -110,6 +112,7 @@ class StructureScore:
     fit: PooledFit
     subject_mse_m2: dict[str, float]
     verified: bool = False
+    certificate: CertificateSummary | None = None  # per-frame global optimality of the angles
 
     @property
     def n_joints(self) -> int:
@@ -206,9 +209,13 @@ def search_structures(groups: list[Group], names: tuple[str, ...], options: Sear
         lo, hi = options.constraints.joint_bounds(n)
         per_group = [fit_chains([Chain.paper(s, g.reference) for s in structures], g.data, lo, hi, options.solver,
                                 rotations=rot) for g, rot in zip(groups, rotations)]
+        # The dual check alone for every structure; the reported ones get the SDP too (_verified).
+        certs = [certify_many([f.chain for f in fits], g.data, [f.q for f in fits], lo, hi, sdp=False)
+                 for g, fits in zip(groups, per_group)]
         for k, structure in enumerate(structures):
             parts = tuple(fits[k] for fits in per_group)
-            scores.append(_score(structure, parts, groups, names, reference, options))
+            summary = CertificateSummary.pooled([c[k] for c in certs])
+            scores.append(_score(structure, parts, groups, names, reference, options, certificate=summary))
         done += len(structures)
         if progress:
             progress(done, total)
@@ -225,12 +232,13 @@ def search_structures(groups: list[Group], names: tuple[str, ...], options: Sear
 
 
 def _score(structure: Structure, parts: tuple[FitResult, ...], groups: list[Group], names, reference: np.ndarray,
-           options: SearchOptions, verified: bool = False) -> StructureScore:
+           options: SearchOptions, verified: bool = False,
+           certificate: CertificateSummary | None = None) -> StructureScore:
     spacing = joint_spacing(reference, structure.sites)
     feasible = spacing >= options.min_link_m - 1e-12
     per_subject = {g.name: p.mse_m2 for g, p in zip(groups, parts)}
     return StructureScore(structure, structure.label(names), bool(feasible), spacing, PooledFit(parts), per_subject,
-                          verified)
+                          verified, certificate)
 
 
 def _best_per_count(scores: list[StructureScore]) -> dict[int, StructureScore]:
@@ -249,7 +257,24 @@ def _verified(score: StructureScore, groups: list[Group], names, reference, opti
     if fit.restart_improved_frames:
         log.warning("structure %s: restarts improved %d frame(s) by %.3g m^2 in all",
                     score.label, fit.restart_improved_frames, fit.restart_gain_m2)
-    return _score(score.structure, parts, groups, names, reference, options, verified=True)
+    parts, certs = zip(*(_certified_part(part, g, lo, hi) for part, g in zip(parts, groups)))
+    return _score(score.structure, parts, groups, names, reference, options, verified=True,
+                  certificate=CertificateSummary.pooled(list(certs)))
+
+
+def _certified_part(part: FitResult, group: Group, lo: np.ndarray, hi: np.ndarray):
+    """A reported fit's certificate, with the SDP where the dual check is
+    inconclusive; frames it rejects are re-solved from the relaxation's
+    solution and other starts (:func:`repair`), and kept if lower."""
+    cert = certify(part.chain, group.data, part.q, lo, hi)
+    if cert.all_certified:
+        return part, cert
+    q, fixed = repair(part.chain, group.data, part.q, lo, hi, cert)
+    if fixed.cost_m2.sum() < cert.cost_m2.sum() * (1 - 1e-12):
+        log.warning("structure %s: the certificate rejected %d frame(s); re-solving lowered the SSE by %.3g m^2",
+                    part.structure.starts, int((~cert.certified).sum()), cert.cost_m2.sum() - fixed.cost_m2.sum())
+        return with_angles(part, group.data, q), fixed
+    return part, cert
 
 
 def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
