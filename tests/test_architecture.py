@@ -15,7 +15,7 @@ import pytest
 #: any stage of lower rank. The modes are two siblings over their shared
 #: interface (modes.base); the registry (the modes package) sits above both.
 RANKS = {
-    "errors": 0, "interrupt": 0, "__init__": 0,
+    "errors": 0, "interrupt": 0, "threads": 0, "__init__": 0,
     "files": 1,
     "recordings": 2,
     "study": 3,

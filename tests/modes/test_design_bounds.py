@@ -131,3 +131,42 @@ def test_time_limit_reports_a_proven_gap(planted):
         assert g["best_rms_mm"] >= full.best[n].fit.rms_m * 1000 * (1 - 1e-9)
     assert any(g["unsettled"] > 0 for g in gaps.values())
     assert all(g["gap_mm"] == 0 and g["unsettled"] == 0 for g in full.gaps().values())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("m, sites, spacing, frames", [(9, (0, 3, 6), 0.055, 1500),
+                                                       (50, (4, 17, 29, 41), 0.0095, 600)])
+def test_planted_chain_found_exactly_and_certified(m, sites, spacing, frames):
+    """9 and 50 markers (211,876 structures of <= 4 joints): the planted
+    structure is found, nothing is left unsettled, every bounded-out structure
+    is proven worse, and every frame of every reported fit is certified.
+    (25 markers: tests/modes/test_design_mode.py.)"""
+    pl = planted_chain(m, sites, spacing_m=spacing, depth_m=0.04, along=0.5, noise_m=0.001, n_frames=frames, seed=0)
+    data = FitData(pl.xy, pl.trial_of_frame, pl.motions)
+    res = search_designs(data, np.zeros(data.n_frames, int), ("s",), pl.chain.shape, pl.names,
+                         DesignSearchOptions(max_joints=4))
+    assert res.exact
+    assert res.best[len(sites)].structure == Structure.at_sites(sites, m)
+    for s in res.scores:
+        if s.status == "bounded out":
+            assert s.bound_m2 > res.best[s.n_joints].key_m2
+    for best in res.best.values():
+        assert best.certificate is not None and best.certificate.all_certified
+        assert best.certificate.frames == frames
+    if m == 50:
+        assert sum(s.n_joints == 4 for s in res.scores) == 211876 and res.n_fitted < 100
+
+
+def test_average_ranks_and_spearman_match_scipy():
+    from scipy import stats
+
+    from spinedesign.modes.base import average_ranks, subject_correlation
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.integers(0, 5, 30).astype(float)  # many ties
+        b = rng.normal(size=30)
+        np.testing.assert_allclose(average_ranks(a), stats.rankdata(a))
+        out = subject_correlation(["x", "y"], [{"x": u, "y": v} for u, v in zip(a, b)])
+        assert out["spearman"] == pytest.approx(stats.spearmanr(a, b).statistic, abs=1e-12)
+        assert out["pearson"] == pytest.approx(stats.pearsonr(a, b).statistic, abs=1e-12)

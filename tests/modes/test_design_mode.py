@@ -249,6 +249,7 @@ def test_25_markers_find_the_planted_four_joints():
     assert len(res.scores) == 12950
     assert res.exact and not any(s.status == "unsettled" for s in res.scores)
     assert res.n_fitted < 200  # of 5,133 feasible: the tight bound excludes the rest
+    assert all(b.certificate.all_certified for b in res.best.values())
     for s in res.scores:  # every structure left out is proven worse than its count's best
         if s.status == "bounded out":
             assert s.bound_m2 > res.best[s.n_joints].key_m2

@@ -246,8 +246,14 @@ def subject_correlation(subjects: Sequence[str], errors: list[Mapping[str, float
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 3:
         return None
-    from scipy import stats  # here: importing scipy.stats costs every command 0.5 s
-
     return {"subjects": subjects[:2], "n_structures": int(ok.sum()),
             "pearson": float(np.corrcoef(a[ok], b[ok])[0, 1]),
-            "spearman": float(stats.spearmanr(a[ok], b[ok]).statistic)}
+            "spearman": float(np.corrcoef(average_ranks(a[ok]), average_ranks(b[ok]))[0, 1])}
+
+
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """1-based ranks of ``x``, ties sharing their average rank (Spearman's
+    ranks; numpy here, as importing scipy.stats cost every command 0.5-0.7 s)."""
+    _, index, counts = np.unique(np.asarray(x), return_inverse=True, return_counts=True)
+    last = np.cumsum(counts)
+    return (last - (counts - 1) / 2.0)[index.ravel()]

@@ -27,6 +27,7 @@ from spinedesign.modes.design.statement import (Bands, DesignOptions, ParameterL
                                                 design_violations_of_centres, feasible_link_pairs, frame_residual,
                                                 joint_speeds, link_feasible, same_trial_steps, squared_errors)
 from spinedesign.study.fitdata import FitData
+from spinedesign.threads import one_blas_thread
 
 __all__ = [
     "GRID", "Bands", "DesignFit", "DesignOptions", "ParameterLayout", "Solution", "_Model", "casadi_problem",
@@ -132,6 +133,7 @@ def feasible_start(structure: Structure, rest: np.ndarray, options: DesignOption
     return None if centres is None else Chain(structure, centres, chain.shape)
 
 
+@one_blas_thread
 def fit_design(structure: Structure, data: FitData, rest: np.ndarray, options: DesignOptions | None = None,
                starts: tuple[Chain, ...] | None = None, rate_hz: float | None = None,
                q_guess: np.ndarray | None = None) -> DesignFit:

@@ -78,6 +78,7 @@ from spinedesign.modes.base import best_per_count, choose, subject_correlation
 from spinedesign.modes.design.fit import (Bands, DesignFit, DesignOptions, feasible_link_pairs, feasible_start,
                                           fit_design, link_feasible, start_chain)
 from spinedesign.study.fitdata import FitData
+from spinedesign.threads import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -384,6 +385,7 @@ def _structures_of(m: int, n: int) -> np.ndarray:
     return np.array(list(combinations(range(1, m), n)), dtype=np.int64).reshape(-1, n)
 
 
+@one_blas_thread
 def search_designs(data: FitData, subject_of_frame: np.ndarray, subjects: tuple[str, ...], rest: np.ndarray,
                    names: tuple[str, ...], options: DesignSearchOptions,
                    progress: Callable[[int, int], None] | None = None,

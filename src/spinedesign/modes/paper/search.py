@@ -27,6 +27,7 @@ from spinedesign.kinematics.angles import (ErrorSummary, FitResult, GroupRotatio
 from spinedesign.kinematics.certificate import CertificateSummary, certify, certify_many, repair
 from spinedesign.study.fitdata import Group
 from spinedesign.study.settings import Constraints
+from spinedesign.threads import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -44,11 +45,12 @@ class SearchOptions:
         Choose the fewest joints whose best RMS is within this fraction of the
         best RMS at ``max_joints``.
     verify_best : bool
-        Re-fit the best structure of each joint count, and every contender
-        within ``verify_margin`` of it, with the multi-start check
-        (reference-posture, random and neighbour-frame restarts). Restarts
-        only lower an error, so a structure further than the margin above the
-        best cannot overtake it unless restarts gain more than that.
+        Certify the best structure of each joint count, and every contender
+        within ``verify_margin`` of it, frame by frame, and re-solve the
+        frames the certificate does not prove from several starts
+        (:func:`_verified`). Re-solving only lowers an error, so a structure
+        further than the margin above the best cannot overtake it unless it
+        gains more than that.
     verify_margin : float
         Relative SSE margin of the contenders.
     solver : SolverOptions
@@ -177,6 +179,7 @@ def check_feasible(reference: np.ndarray, names: tuple[str, ...], options: Searc
     return most
 
 
+@one_blas_thread
 def search_structures(groups: list[Group], names: tuple[str, ...], options: SearchOptions,
                       progress: Callable[[int, int], None] | None = None) -> SearchResult:
     """Fit every structure of 1..max_joints joints (paper mode) and pick the design.
@@ -249,32 +252,40 @@ def _best_per_count(scores: list[StructureScore]) -> dict[int, StructureScore]:
 
 
 def _verified(score: StructureScore, groups: list[Group], names, reference, options: SearchOptions) -> StructureScore:
-    n = score.n_joints
-    lo, hi = options.constraints.joint_bounds(n)
-    parts = tuple(fit_chains([part.chain], g.data, lo, hi, options.solver, multistart=True)[0]
-                  for part, g in zip(score.fit.parts, groups))
+    """Prove or repair a contender's angles frame by frame: the certificate
+    (dual check, the SDP on at most ``VERIFY_SDP_FRAMES`` frames it leaves
+    open) settles a frame for good; every frame it does not certify is
+    re-solved from the relaxation's solution, each joint turned by pi, the
+    reference posture and random starts (:func:`repair`), and the lowest
+    angles are kept."""
+    lo, hi = options.constraints.joint_bounds(score.n_joints)
+    parts, certs = zip(*(_certified_part(part, g, lo, hi) for part, g in zip(score.fit.parts, groups)))
     fit = PooledFit(parts)
     if fit.restart_improved_frames:
-        log.warning("structure %s: restarts improved %d frame(s) by %.3g m^2 in all",
+        log.warning("structure %s: the certificate rejected %d frame(s); re-solving lowered the SSE by %.3g m^2",
                     score.label, fit.restart_improved_frames, fit.restart_gain_m2)
-    parts, certs = zip(*(_certified_part(part, g, lo, hi) for part, g in zip(parts, groups)))
     return _score(score.structure, parts, groups, names, reference, options, verified=True,
                   certificate=CertificateSummary.pooled(list(certs)))
 
 
+#: Frames per fit on which verification solves the SDP relaxation (each a few ms).
+VERIFY_SDP_FRAMES = 20
+
+
 def _certified_part(part: FitResult, group: Group, lo: np.ndarray, hi: np.ndarray):
-    """A reported fit's certificate, with the SDP where the dual check is
-    inconclusive; frames it rejects are re-solved from the relaxation's
-    solution and other starts (:func:`repair`), and kept if lower."""
-    cert = certify(part.chain, group.data, part.q, lo, hi)
+    """One group's fit, certified, with its rejected frames repaired where
+    that lowers them (the count and gain go to ``restart_improved_frames``
+    and ``restart_gain_m2``)."""
+    cert = certify(part.chain, group.data, part.q, lo, hi, max_sdp_frames=VERIFY_SDP_FRAMES)
     if cert.all_certified:
-        return part, cert
-    q, fixed = repair(part.chain, group.data, part.q, lo, hi, cert)
-    if fixed.cost_m2.sum() < cert.cost_m2.sum() * (1 - 1e-12):
-        log.warning("structure %s: the certificate rejected %d frame(s); re-solving lowered the SSE by %.3g m^2",
-                    part.structure.starts, int((~cert.certified).sum()), cert.cost_m2.sum() - fixed.cost_m2.sum())
-        return with_angles(part, group.data, q), fixed
-    return part, cert
+        return replace(part, restart_improved_frames=0, restart_gain_m2=0.0), cert
+    q, fixed = repair(part.chain, group.data, part.q, lo, hi, cert, max_sdp_frames=VERIFY_SDP_FRAMES)
+    lower = fixed.cost_m2 < cert.cost_m2 * (1 - 1e-12) - 1e-18
+    if not lower.any():
+        return replace(part, restart_improved_frames=0, restart_gain_m2=0.0), cert
+    repaired = with_angles(part, group.data, q)
+    gain = float((cert.cost_m2 - fixed.cost_m2)[lower].sum())
+    return replace(repaired, restart_improved_frames=int(lower.sum()), restart_gain_m2=gain), fixed
 
 
 def rescore(result: SearchResult, groups: list[Group], names: tuple[str, ...],
