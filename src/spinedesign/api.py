@@ -5,6 +5,7 @@ impression study's ``animate``, ``study`` and ``ratings``)."""
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -190,6 +191,7 @@ class OptimizeOutcome:
     sizing: Sizing | None = None
     settled: dict[str, int] = field(default_factory=dict)  # structures per way of settling them ({}: all fitted)
     optimality: str = ""  # what is proven about the design (one line)
+    timings_s: dict[str, float] = field(default_factory=dict)  # wall seconds per stage, in pipeline order
 
 
 def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
@@ -203,17 +205,32 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
     catalog = pipeline.study_catalog(spec)
     # The output set is opened before the search: a folder that cannot be
     # written, or outputs that exist without --force, are answered at once.
+    clock = _Stages()
     with OutputSet(out, OUTPUT_FILES + tuple(export_names(["all"])), force, replace_set=True) as outputs:
-        study = load_study(spec)
-        result = pipeline.search_study(study, progress)
-        design = pipeline.dimension(study, result)
-        record, robot, sizing = pipeline.finish(study, result, design, catalog, allow_shortfall)
-        render_outputs(outputs.scratch, study, result, design, record)
-        render_exports(robot, sizing, ["all"], outputs.scratch)
-        written = outputs.commit()
+        study = clock("reading", load_study, spec)
+        result = clock("search", pipeline.search_study, study, progress)
+        design = clock("design", pipeline.dimension, study, result)
+        record, robot, sizing = clock("sizing", pipeline.finish, study, result, design, catalog, allow_shortfall)
+        clock("plots", render_outputs, outputs.scratch, study, result, design, record)
+        clock("exports", render_exports, robot, sizing, ["all"], outputs.scratch)
+        written = clock("writing", outputs.commit)
     mode = mode_of(spec.search.mode)
     return OptimizeOutcome(study, result, design, out, tuple(written), sizing, mode.settled(result),
-                           mode.optimality(result)["claim"])
+                           mode.optimality(result)["claim"], dict(clock.seconds))
+
+
+class _Stages:
+    """Calls a stage and adds its wall time under a name (seconds)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def __call__(self, name: str, fn, *args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
 
 
 def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjects: str = "all",

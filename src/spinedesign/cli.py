@@ -221,6 +221,9 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
     if o.sizing is not None:
         _print_sizing(o.sizing)
     out_console.print(f"wrote {len(o.written)} files to {o.out}/", markup=False)
+    if o.timings_s:
+        parts = ", ".join(f"{k} {v:.2f} s" for k, v in o.timings_s.items())
+        out_console.print(f"time: {parts}", markup=False, highlight=False)
 
 
 def _print_sizing(sizing) -> None:
