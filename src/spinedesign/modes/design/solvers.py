@@ -39,11 +39,18 @@ from spinedesign.errors import SolverError
 from spinedesign.kinematics.angles import SolverOptions, fit_chains
 from spinedesign.kinematics.chain import Chain, Structure
 from spinedesign.modes.design._compiled import BufferCall, compiled
+from spinedesign.modes.design._schur_kernels import schur_accumulate
 from spinedesign.modes.design.statement import (Bands, DesignOptions, ParameterLayout, casadi_problem,
                                                 frame_residual, squared_errors)
 from spinedesign.study.fitdata import FitData
 
-_CHUNK = 2048  # frames per call of the compiled derivative blocks
+# Frames per call of the compiled derivative blocks, mapped serially. Measured
+# on the bundled study (6,115 frames, 4 joints, 2 cores): building map(2048)
+# takes ~55 ms per structure and map(256) ~3 ms; a pass over the frames takes
+# 4.7 ms in blocks of 2048 and 3.4 ms in blocks of 256 (the rows stay in
+# cache for the elimination), and a 2-thread map is slower at any block size
+# (the angle fits and numba already use both cores).
+_CHUNK = 256
 
 
 @dataclass(frozen=True)
@@ -113,8 +120,8 @@ def frame_kernel(structure: Structure, compile_c: bool = True):
 
     with ``H`` the exact Hessian and ``g`` the gradient of ``1/2 |e|^2``.
 
-    It is compiled (see :mod:`spinedesign.modes.design._compiled`) and mapped over blocks
-    of ``_CHUNK`` frames on two threads. Returns ``(call, pattern)`` with the
+    It is compiled (see :mod:`spinedesign.modes.design._compiled`) and mapped serially
+    over blocks of ``_CHUNK`` frames. Returns ``(call, pattern)`` with the
     row and column indices of the ``H_tt`` nonzeros.
     """
     import casadi as ca
@@ -140,7 +147,7 @@ def frame_kernel(structure: Structure, compile_c: bool = True):
         frame = compiled(frame)
     qs, ths = ca.MX.sym("Q", n, _CHUNK), ca.MX.sym("theta", p_dim)
     ys, ws = ca.MX.sym("Y", 2 * m, _CHUNK), ca.MX.sym("W", m, _CHUNK)
-    mapped = ca.Function("design_block", [qs, ths, ys, ws], [frame.map(_CHUNK, "thread", 2)(qs, ths, ys, ws)])
+    mapped = ca.Function("design_block", [qs, ths, ys, ws], [frame.map(_CHUNK)(qs, ths, ys, ws)])
     return BufferCall(mapped), (np.asarray(rows, dtype=int), np.asarray(cols, dtype=int))
 
 
@@ -193,36 +200,23 @@ class _Model:
         (T, n). Angles at a bound whose gradient points out of the box are
         held there."""
         n, pdim, t_all = self.n, self.p, len(q)
-        nn, nb = n * n, n * (pdim + 1)
-        gram = np.zeros(len(self.pattern[0]))
-        s_vec = np.zeros(pdim)
-        s_mat = np.zeros((pdim, pdim))
+        ngram = len(self.pattern[0])
+        gram = np.zeros(ngram)
+        s_aug = np.zeros((pdim, pdim + 1))  # [S  s]
+        b_buf = np.empty((_CHUNK * n, pdim))
         k_all = np.empty((t_all, n, pdim + 1))
         free_all = np.empty((t_all, n), dtype=bool)
-        q_block = np.zeros((_CHUNK, n))
-        idx = np.arange(n)
+        q_pad = np.zeros((len(self.y_rows), n))
+        q_pad[:t_all] = q
         for lo in range(0, t_all, _CHUNK):
             hi = min(lo + _CHUNK, t_all)
-            v = hi - lo
-            q_block[:v] = q[lo:hi]
-            q_block[v:] = 0.0
-            out = self.kernel(q_block, theta, self.y_rows[lo:lo + _CHUNK], self.w_rows[lo:lo + _CHUNK])[0][:v]
-            a = out[:, :nn].reshape(v, n, n)
-            rhs = out[:, nn:nn + nb].reshape(v, pdim + 1, n).transpose(0, 2, 1)
-            gram += out[:, nn + nb:nn + nb + len(gram)].sum(0)
-            s_vec += out[:, nn + nb + len(gram):nn + nb + len(gram) + pdim].sum(0)
-            qs, gq = q[lo:hi], rhs[..., pdim]
-            fixed = ((qs <= self.lo + 1e-12) & (gq > 0)) | ((qs >= self.hi - 1e-12) & (gq < 0))
-            free = ~fixed
-            a = a * (free[:, :, None] & free[:, None, :])
-            a[:, idx, idx] += 1e-12 + fixed
-            rhs = rhs * free[:, :, None]
-            k = np.linalg.inv(a) @ rhs  # 4x faster than a batched solve; a is well conditioned
-            b2 = rhs[..., :pdim].reshape(-1, pdim)
-            s_mat -= b2.T @ k[..., :pdim].reshape(-1, pdim)
-            s_vec -= b2.T @ k[..., pdim].ravel()
-            k_all[lo:hi] = k
-            free_all[lo:hi] = free
+            out = self.kernel(q_pad[lo:lo + _CHUNK], theta, self.y_rows[lo:lo + _CHUNK], self.w_rows[lo:lo + _CHUNK])[0]
+            # Per frame (numba, see _schur_kernels): hold the angles at an
+            # active bound, K = H_qq^-1 [H_qt g_q], S -= H_tq K_t, s -= H_tq K_g,
+            # and sum the H_tt nonzeros and g_t.
+            schur_accumulate(out[:hi - lo], q_pad[lo:hi], float(self.lo), float(self.hi), n, pdim, ngram,
+                             s_aug, gram, b_buf, k_all[lo:hi], free_all[lo:hi])
+        s_mat, s_vec = s_aug[:, :pdim].copy(), s_aug[:, pdim].copy()
         np.add.at(s_mat, self.pattern, gram)
         r_block = self.layout.shape
         _, r = self.split(theta)
