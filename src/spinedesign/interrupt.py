@@ -7,11 +7,20 @@ not be interrupted in the middle (a compiled kernel, whose dispatcher turns
 an exception raised during its call into a SystemError; the swap of an
 output set) runs inside :func:`deferred`: a signal that arrives there is
 held and raised when the block ends.
+
+A signal can also arrive while Python runs a finalizer or a weakref
+callback (garbage collection, at any point), where an exception is not
+propagated but printed as "Exception ignored in ..." with a traceback. The
+handlers therefore also install an unraisable hook that takes such an
+:class:`Interrupted` silently and holds it: it is raised at the next point
+where a signal may be answered (the end of a :func:`deferred` block; the
+kernels are called in many short blocks).
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -63,9 +72,19 @@ def handlers() -> Iterator[None]:
     previous = {s: h for s in EXIT_CODES if (h := signal.getsignal(s)) is not signal.SIG_IGN}
     for s in previous:
         signal.signal(s, _handler)
+    hook = sys.unraisablehook
+
+    def unraisable(info) -> None:
+        if isinstance(info.exc_value, Interrupted):
+            _held.append(info.exc_value.signum)  # swallowed by a finalizer: raise it at the next safe point
+            return
+        hook(info)
+
+    sys.unraisablehook = unraisable
     try:
         yield
     finally:
+        sys.unraisablehook = hook
         for s, h in previous.items():
             signal.signal(s, h)
         _held.clear()
@@ -108,8 +127,6 @@ def run(main, argv: list[str] | None = None) -> int:
         with handlers():
             return main(argv)
     except Interrupted as exc:
-        import sys
-
         print(exc.line(), file=sys.stderr)
         return exc.exit_code
 
