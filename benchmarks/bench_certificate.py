@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,17 +33,10 @@ from spinedesign.kinematics.chain import Chain, all_structures
 from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import planted_chain
 
+from _timing import best_of  # noqa: E402 - benchmarks/ is on sys.path when a script runs
+
 OUT = Path(__file__).resolve().parent / "out"
 RANGE_DEG = (-3.0, 17.0)  # the planted range and the study's default joint range
-
-
-def timed(fn, repeat: int = 3):
-    best, value = np.inf, None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        value = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, value
 
 
 def bounds(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -56,9 +48,9 @@ def bench_one(pl, data: FitData) -> dict:
     lo, hi = bounds(chain.n_joints)
     warm = data.subset(np.arange(500))
     certify(chain, warm, fit_chains([chain], warm, lo, hi)[0].q, lo, hi)  # numba and cvxpy warm-up
-    t_fit, fit = timed(lambda: fit_chains([chain], data, lo, hi)[0])
-    t_dual, c = timed(lambda: certify(chain, data, fit.q, lo, hi, sdp=False))
-    t_full, full = timed(lambda: certify(chain, data, fit.q, lo, hi))
+    t_fit, fit = best_of(lambda: fit_chains([chain], data, lo, hi)[0], 3)
+    t_dual, c = best_of(lambda: certify(chain, data, fit.q, lo, hi, sdp=False), 3)
+    t_full, full = best_of(lambda: certify(chain, data, fit.q, lo, hi), 3)
     out = {"frames": data.n_frames, "joints": chain.n_joints, "structure": chain.structure.starts,
            "fit_seconds": t_fit, "dual_check_seconds": t_dual, "certify_seconds": t_full,
            "dual_over_fit": t_dual / t_fit, "certify_over_fit": t_full / t_fit,
@@ -85,13 +77,13 @@ def bench_paper(pl, data: FitData) -> tuple[dict, dict]:
     def fit_all():
         return [fit_chains(chains, data, *bounds(chains[0].n_joints)) for chains in groups]
 
-    t_fit, fits = timed(fit_all)
+    t_fit, fits = best_of(fit_all, 3)
 
     def cert_all():
         return [certify_many(chains, data, [f.q for f in fs], *bounds(chains[0].n_joints), sdp=False)
                 for chains, fs in zip(groups, fits)]
 
-    t_cert, certs = timed(cert_all)
+    t_cert, certs = best_of(cert_all, 3)
     flat = [(ch, f, c) for chains, fs, cs in zip(groups, fits, certs) for ch, f, c in zip(chains, fs, cs)]
     n_open = [int((~c.certified).sum()) for _, _, c in flat]
     n_inconclusive = sum(int((~np.isfinite(c.lower_m2)).sum()) for _, _, c in flat)
@@ -112,11 +104,11 @@ def bench_paper(pl, data: FitData) -> tuple[dict, dict]:
     # The SDP fallback and repair on the structure with the most open frames.
     ch, f, c = flat[int(np.argmax(n_open))]
     lo, hi = bounds(ch.n_joints)
-    t_sdp, full = timed(lambda: certify(ch, data, f.q, lo, hi, max_sdp_frames=200), repeat=1)
-    t_dual1, _ = timed(lambda: certify(ch, data, f.q, lo, hi, sdp=False), repeat=1)
+    t_sdp, full = best_of(lambda: certify(ch, data, f.q, lo, hi, max_sdp_frames=200), 1)
+    t_dual1, _ = best_of(lambda: certify(ch, data, f.q, lo, hi, sdp=False), 1)
     n_sdp = full.sdp_frames
     per_frame = (t_sdp - t_dual1) / max(n_sdp, 1)
-    t_rep, (q_new, rep) = timed(lambda: repair(ch, data, f.q, lo, hi, full), repeat=1)
+    t_rep, (q_new, rep) = best_of(lambda: repair(ch, data, f.q, lo, hi, full), 1)
     sdp = {"structure": ch.structure.starts, "frames_open": int((~c.certified).sum()), "sdp_frames": n_sdp,
            "sdp_seconds": t_sdp - t_dual1, "seconds_per_sdp_frame": per_frame,
            "certified_after_sdp": int(full.n_certified - c.n_certified),

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -37,6 +36,8 @@ from spinedesign.modes.design.search import DesignSearchOptions, search_designs
 from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import planted_chain
 
+from _timing import best_of  # noqa: E402 - benchmarks/ is on sys.path when a script runs
+
 OUT = Path(__file__).resolve().parent / "out"
 
 
@@ -46,27 +47,18 @@ def planted(n_markers: int, sites: tuple[int, ...], n_frames: int, spacing: floa
     return pl, FitData(pl.xy, pl.trial_of_frame, pl.motions)
 
 
-def timed(fn, repeat: int = 1):
-    best, value = np.inf, None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        value = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, value
-
-
 def bench_fit(ipopt: bool) -> dict:
     pl, data = planted(9, (0, 2, 4, 6), 12000)
     s = Structure(9, (1, 3, 5, 7))
     rest = pl.chain.shape
     fit_design(s, data.subset(np.arange(4000)), rest)  # warm the compiled kernel and numba
-    t, fit = timed(lambda: fit_design(s, data, rest), repeat=3)
+    t, fit = best_of(lambda: fit_design(s, data, rest), 3)
     out = {"frames": 12000, "joints": 4, "structure": s.starts, "seconds": t, "iterations": fit.iterations,
            "rms_mm": fit.rms_m * 1000, "objective": fit.objective, "status": fit.status,
            "centre_error_mm": float(np.linalg.norm(fit.chain.centres - pl.chain.centres, axis=1).max() * 1000)}
     print(f"design fit, 12k frames x 4 joints: {t:.3f} s, {fit.iterations} iterations, RMS {fit.rms_m * 1000:.4f} mm")
     if ipopt:
-        ti, ref = timed(lambda: fit_design(s, data, rest, DesignOptions(solver="ipopt")))
+        ti, ref = best_of(lambda: fit_design(s, data, rest, DesignOptions(solver="ipopt")), 1)
         out["ipopt"] = {"seconds": ti, "iterations": ref.iterations, "status": ref.status,
                         "rms_mm": ref.rms_m * 1000, "objective_mm2": ref.objective,
                         "sse_gap_rel": (fit.sse_m2 - ref.sse_m2) / ref.sse_m2, "ratio": ti / t}
@@ -79,7 +71,7 @@ def bench_search(n_markers: int, sites, n_frames: int, spacing: float, exhaustiv
     pl, data = planted(n_markers, sites, n_frames, spacing)
     owner = np.zeros(data.n_frames, int)
     opts = DesignSearchOptions(max_joints=4)
-    t, res = timed(lambda: search_designs(data, owner, ("s",), pl.chain.shape, pl.names, opts))
+    t, res = best_of(lambda: search_designs(data, owner, ("s",), pl.chain.shape, pl.names, opts), 1)
     counts = {k: sum(s.status == k for s in res.scores) for k in ("fitted", "bounded out", "screened out", "infeasible")}
     truth = Structure.at_sites(sites, n_markers)
     out = {"markers": n_markers, "frames": n_frames, "structures": len(res.scores), "seconds": t, **counts,
@@ -88,8 +80,8 @@ def bench_search(n_markers: int, sites, n_frames: int, spacing: float, exhaustiv
     print(f"design search, {n_markers} markers, {n_frames} frames, {len(res.scores)} structures: {t:.1f} s "
           f"({counts}); planted found: {out['found_planted']}")
     if exhaustive:
-        te, full = timed(lambda: search_designs(data, owner, ("s",), pl.chain.shape, pl.names,
-                                                DesignSearchOptions(max_joints=4, exhaustive=True)))
+        te, full = best_of(lambda: search_designs(data, owner, ("s",), pl.chain.shape, pl.names,
+                                                DesignSearchOptions(max_joints=4, exhaustive=True)), 1)
         same = all(full.best[n].structure == res.best[n].structure for n in full.best)
         out["exhaustive"] = {"seconds": te, "fitted": full.n_fitted, "same_best": same, "ratio": te / t}
         print(f"  exhaustive (every feasible structure fitted): {te:.1f} s ({te / t:.1f}x), same best: {same}")
@@ -102,7 +94,7 @@ def bench_scaling(sizes: list[int]) -> dict:
     for n in sizes:
         pl, data = planted(9, (0, 2, 4, 6), n)
         tracemalloc.start()
-        t, fit = timed(lambda: fit_design(s, data, pl.chain.shape))
+        t, fit = best_of(lambda: fit_design(s, data, pl.chain.shape), 1)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         out[str(n)] = {"seconds": t, "iterations": fit.iterations, "us_per_frame_iteration": t / n / fit.iterations * 1e6,

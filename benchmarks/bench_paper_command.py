@@ -27,7 +27,6 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -40,16 +39,9 @@ from spinedesign.study.fitdata import FitData, Group
 from spinedesign.study.settings import Constraints
 from spinedesign.synthetic.planted import planted_chain
 
+from _timing import best_of  # noqa: E402 - benchmarks/ is on sys.path when a script runs
+
 OUT = Path(__file__).resolve().parent / "out"
-
-
-def best_of(fn, repeat: int):
-    best, value = np.inf, None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        value = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, value
 
 
 def main() -> None:
