@@ -12,7 +12,7 @@ from scipy.optimize import least_squares
 
 from spinedesign.kinematics.chain import Chain, Structure, all_structures, forward, jacobian
 from spinedesign.kinematics.angles import (FitResult, GroupRotations, SolverOptions, _coefficients, fit_chains,
-                                           procrustes_start)
+                                           procrustes_start, with_angles)
 from spinedesign.study.fitdata import FitData
 from spinedesign.synthetic.planted import planted_chain, rest_posture
 
@@ -462,3 +462,13 @@ def test_frame_without_moving_markers_does_not_hang(planted, planted_data):
     except subprocess.TimeoutExpired:
         pytest.fail("fit_chains did not return within 120 s")
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_with_angles_rescores_and_keeps_the_convergence(paper_fits, planted_data):
+    fit = paper_fits[0]
+    same = with_angles(fit, planted_data, fit.q)
+    assert same.sse_m2 == pytest.approx(fit.sse_m2, rel=1e-12)
+    assert same.n_unconverged == fit.n_unconverged and same.iterations == fit.iterations
+    moved = with_angles(fit, planted_data, fit.q + 0.01)
+    assert moved.sse_m2 > fit.sse_m2 and np.array_equal(moved.q, fit.q + 0.01)
+    assert moved.restart_improved_frames == 0 and moved.restart_gain_m2 == 0.0

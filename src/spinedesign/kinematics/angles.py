@@ -391,13 +391,12 @@ def _multistart(bt: _Batch, u: np.ndarray, energy: np.ndarray, conv: np.ndarray,
 
 
 def with_angles(fit: FitResult, data: FitData, q: np.ndarray) -> FitResult:
-    """``fit`` with other angles (T, n) for the same chain, rescored (its
-    convergence and restart counts kept): for angles repaired frame by frame."""
-    conv = np.ones(data.n_frames, dtype=bool)
-    conv[:fit.n_unconverged] = False
-    out = _result(fit.chain, data, np.asarray(q, float), conv, fit.iterations, np.zeros(data.n_frames, dtype=bool),
-                  np.zeros(data.n_frames))
-    return replace(out, restart_improved_frames=fit.restart_improved_frames, restart_gain_m2=fit.restart_gain_m2)
+    """``fit`` rescored at other angles (T, n) for the same chain, for angles
+    repaired frame by frame: its unconverged count and iterations are kept,
+    its restart counts are zero (the caller sets what the repair did)."""
+    none = np.zeros(data.n_frames, dtype=bool)
+    out = _result(fit.chain, data, np.asarray(q, float), ~none, fit.iterations, none, np.zeros(data.n_frames))
+    return replace(out, n_unconverged=fit.n_unconverged)
 
 
 def _result(chain: Chain, data: FitData, q: np.ndarray, conv: np.ndarray, iters: int,

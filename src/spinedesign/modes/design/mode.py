@@ -208,15 +208,16 @@ class DesignMode:
     def optimality(self, result: DesignSearchResult) -> dict:
         c = result.chosen.certificate
         claim = optimality_claim(c, "the fitted geometry", "a speed limit or smoothness couples the frames")
+        verdict = "exact" if result.exact else "not exact"
         if result.exact:
-            search = ("exact: every structure was fitted or bounded out by a proven lower bound on its error "
-                      "over all geometries; each fit's geometry is a local optimum (checked by --verify's "
-                      "multi-starts, not proven)")
+            why = ("every structure was fitted or bounded out by a proven lower bound on its error over all "
+                   "geometries; each fit's geometry is a local optimum (checked by --verify's multi-starts, not proven)")
         else:
             worst = max(g["gap_mm"] for g in result.gaps().values())
-            search = (f"not exact: the time limit left structures unsettled; the best of each joint count is within "
-                      f"{worst:.3g} mm RMS of the proven bound")
-        return {"claim": f"{claim}; search {search.split(':')[0]}", "angles": None if c is None else c.as_record(),
+            why = (f"the time limit left structures unsettled; the best of each joint count is within {worst:.3g} mm "
+                   f"RMS of the proven bound")
+        search = f"{verdict}: {why}"
+        return {"claim": f"{claim}; search {verdict}", "angles": None if c is None else c.as_record(),
                 "angles_cover": "the joint angles for the fitted geometry, frame by frame", "search": search}
 
     def error_plot(self, result: DesignSearchResult) -> ErrorPlot:
