@@ -17,12 +17,13 @@ from spinedesign.errors import ProblemError
 from spinedesign.files.names import file_stem
 from spinedesign.files.transaction import OutputSet
 from spinedesign.impression.workflow import analyse_ratings, prepare_study, write_animations
-from spinedesign.modes import of as mode_of
+from spinedesign.modes import for_problem
 from spinedesign.modes.base import ModeResult
-from spinedesign.outputs.exports import EXPORT_KINDS, export_names, render_exports
+from spinedesign.outputs.exports import EXPORT_KINDS, export_names
 from spinedesign.outputs.report import OUTPUT_FILES, render_outputs
 from spinedesign.recordings.readers import check_units, read_trial, summarize
-from spinedesign.robot.description import Robot, load_design
+from spinedesign.robot.description import Robot
+from spinedesign.robot.designs import load_robot
 from spinedesign.robot.sizing import Sizing, load_catalog
 from spinedesign.study.markers import parse_markers, spine_length, spine_positions
 from spinedesign.study.plane import PlaneOptions, Recording, axis_label, planarity
@@ -69,6 +70,10 @@ class Overrides:
     time_limit_s: float | None = None
     per_subject: bool | None = None
     catalog: str | None = None
+    axes: str | None = None  # flexion,lateral,twist
+    lateral_range: str | None = None  # LO,HI
+    twist_range: str | None = None  # LO,HI
+    attach: str | None = None  # "LPSI,RPSI:base; LSHO,RSHO:top"
 
 
 def build_problem(inputs: list[Path], overrides: Overrides) -> ProblemSpec:
@@ -117,6 +122,17 @@ def _apply(raw: dict, o: Overrides) -> tuple[dict, dict[str, str]]:
     if o.joint_range is not None:
         raw["constraints"]["joint_range_deg"] = parse_joint_range(o.joint_range)
         flags["constraints.joint_range_deg"] = typed("--joint-range", raw["constraints"]["joint_range_deg"])
+    for key, flag, value in (("lateral_range_deg", "--lateral-range", o.lateral_range),
+                             ("twist_range_deg", "--twist-range", o.twist_range)):
+        if value is not None:
+            raw["constraints"][key] = parse_joint_range(value, option=f"constraints.{key}")
+            flags[f"constraints.{key}"] = typed(flag, raw["constraints"][key])
+    if o.axes is not None:
+        raw["search"]["axes"] = [a.strip() for a in o.axes.split(",") if a.strip()]
+        flags["search.axes"] = typed("--axes", o.axes)
+    if o.attach is not None:
+        raw["attach"] = parse_attach(o.attach)
+        flags["attach"] = typed("--attach", o.attach)
     if o.reference is not None:
         kind, _, file = o.reference.partition(":")
         if kind not in ("mean", "rest", "static") or (kind == "static") != bool(file):
@@ -158,6 +174,22 @@ def _apply(raw: dict, o: Overrides) -> tuple[dict, dict[str, str]]:
         raw["hardware"] = dict(raw["hardware"] or {}, catalog=str(Path(o.catalog).resolve()))
         flags["hardware.catalog"] = typed("--catalog", o.catalog)
     return raw, flags
+
+
+def parse_attach(text: str) -> dict[str, list[str]]:
+    """``--attach "LPSI,RPSI:base; LSHO,RSHO:top"`` as the problem's attach
+    table: link ("base", "top" or a spine marker) -> marker names."""
+    table: dict[str, list[str]] = {}
+    for part in (p.strip() for p in text.split(";")):
+        if not part:
+            continue
+        names, sep, link = part.rpartition(":")
+        markers = [n.strip() for n in names.split(",") if n.strip()]
+        if not sep or not link.strip() or not markers:
+            raise ProblemError(f"problem.attach {part!r}: expected MARKER,MARKER:LINK (LINK base, top or a spine "
+                               "marker), several separated by ;", settings=("problem.attach",))
+        table.setdefault(link.strip(), []).extend(markers)
+    return table
 
 
 def orientation_lines(study: Study) -> list[str]:
@@ -212,9 +244,9 @@ def optimize(spec: ProblemSpec, out: Path | None = None, force: bool = False,
         design = clock("design", pipeline.dimension, study, result)
         record, robot, sizing = clock("sizing", pipeline.finish, study, result, design, catalog, allow_shortfall)
         clock("plots", render_outputs, outputs.scratch, study, result, design, record)
-        clock("exports", render_exports, robot, sizing, ["all"], outputs.scratch)
+        clock("exports", pipeline.render_robot, robot, sizing, ["all"], outputs.scratch, catalog)
         written = clock("writing", outputs.commit)
-    mode = mode_of(spec.search.mode)
+    mode = for_problem(spec)
     return OptimizeOutcome(study, result, design, out, tuple(written), sizing, mode.settled(result),
                            mode.optimality(result)["claim"], dict(clock.seconds))
 
@@ -240,6 +272,9 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
     axes given here, which win on the same key) and run the ones not stored
     yet (default folder ``results/<study>-sweep/``)."""
     spec = build_problem(inputs, overrides)
+    if spec.search.spatial:
+        raise ProblemError("sweep: 3D spines (search.axes) are not swept; run optimize for each case",
+                           settings=("search.axes",))
     chosen = {a.key: a for a in axes_from_table(spec.sweep, "problem")}
     for key, text in axes.items():
         if text is not None:
@@ -251,7 +286,7 @@ def sweep(inputs: list[Path], overrides: Overrides, axes: dict[str, str], subjec
     if spec.search.per_subject:
         raise ProblemError("sweep: search.per_subject is not swept; use sweep.subjects each",
                            settings=("search.per_subject", "sweep.subjects"))
-    mode_of(spec.search.mode).check(spec)
+    for_problem(spec).check(spec)
     cases = plan_cases(spec, list(chosen.values()))
     out = Path(out) if out is not None else Path("results") / file_stem(f"{spec.name}-sweep")
     return run_sweep(cases, out, options or SweepOptions(), progress, force)
@@ -271,12 +306,12 @@ def export(kind: str, design_path: Path, out: Path | None = None, force: bool = 
     refitting. ``out`` defaults to the design file's folder."""
     if kind not in EXPORT_KINDS:
         raise ProblemError(f"export kind {kind!r}: expected one of {', '.join(EXPORT_KINDS)}")
-    robot = load_design(design_path)
+    robot = load_robot(design_path)
     out = Path(out) if out is not None else Path(design_path).parent
     with OutputSet(out, export_names([kind]), force) as outputs:
         cat = load_catalog(catalog if catalog is not None else robot.hardware.catalog)
         sizing = pipeline.sized(robot, cat, allow_shortfall)
-        render_exports(robot, sizing, [kind], outputs.scratch)
+        pipeline.render_robot(robot, sizing, [kind], outputs.scratch, cat)
         written = outputs.commit()
     return ExportOutcome(robot, sizing, out, tuple(written))
 

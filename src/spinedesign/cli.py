@@ -21,6 +21,7 @@ from rich.text import Text
 
 from spinedesign import __version__, api, interrupt
 from spinedesign.errors import SolverError, SpineDesignError
+from spinedesign.robot.spatial_sizing import SpatialSizing
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Design simple robotic spines for androids from human motion capture.")
@@ -67,6 +68,10 @@ FLAGS: dict[str, str] = {
     "constraints.joint_range_deg": "--joint-range",
     "constraints.max_depth_mm": "--max-depth",
     "constraints.max_speed_deg_s": "--max-speed",
+    "constraints.lateral_range_deg": "--lateral-range",
+    "constraints.twist_range_deg": "--twist-range",
+    "search.axes": "--axes",
+    "problem.attach": "--attach",
     "search.mode": "--mode",
     "search.tolerance_pct": "--tolerance",
     "search.objective": "--objective",
@@ -130,6 +135,15 @@ def optimize(
                                                                          "forward positive [-3,17]."),
     tolerance: Optional[float] = typer.Option(None, "--tolerance", help="Choose the fewest joints within this % "
                                                                          "of the best RMS [10]."),
+    axes: Optional[str] = typer.Option(None, "--axes", help="Axes offered at every joint: flexion, lateral, "
+                                       "twist (comma-separated); the search decides which each joint keeps "
+                                       "[flexion: the planar spine]."),
+    lateral_range: Optional[str] = typer.Option(None, "--lateral-range", help="3D: lateral bend range LO,HI in "
+                                                "degrees, right positive [-10,10]."),
+    twist_range: Optional[str] = typer.Option(None, "--twist-range", help="3D: axial twist range LO,HI in "
+                                              "degrees, left positive [-15,15]."),
+    attach: Optional[str] = typer.Option(None, "--attach", help="3D: off-midline markers on a link, e.g. "
+                                         "'LPSI,RPSI:base; LSHO,RSHO:top' (LINK: base, top or a spine marker)."),
     up: Optional[str] = typer.Option(None, "--up", help="Lab up axis (+z, -y, ...) or auto."),
     forward: Optional[str] = typer.Option(None, "--forward", help="Lab axis that forward points toward, or auto."),
     base: Optional[str] = typer.Option(None, "--base", help="auto (follow when the bottom marker travels over "
@@ -160,7 +174,8 @@ def optimize(
                               units=units, subject_per_file=subject_per_file or None, tolerance_pct=tolerance,
                               mode=mode, max_depth_mm=max_depth, max_speed_deg_s=max_speed,
                               smooth=smooth, objective=objective, joints=joints, verify=verify,
-                              per_subject=per_subject, time_limit_s=time_limit, catalog=str(catalog) if catalog is not None else None)
+                              per_subject=per_subject, time_limit_s=time_limit, catalog=str(catalog) if catalog is not None else None,
+                              axes=axes, lateral_range=lateral_range, twist_range=twist_range, attach=attach)
     spec = api.build_problem(list(inputs or []), overrides)
     bar = _LazyBar()
     try:
@@ -227,12 +242,27 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
 
 
 def _print_sizing(sizing) -> None:
+    if isinstance(sizing, SpatialSizing):
+        _print_axis_sizing(sizing)
+        return
     table = Table(title="actuators (bore / lever / stroke)", title_justify="left")
     for col in ("joint", "cylinder", "lever_mm", "stroke_mm", "needs_met"):
         table.add_column(col)
     for s in sizing.joints:
         table.add_row(esc(f"{s.joint} ({s.site})"), esc(s.cylinder.part), f"{s.lever.lever_arm_mm:g}",
                       f"{s.stroke_needed_m * 1000:.1f} of {s.cylinder.stroke_mm:g}", "yes" if s.ok else "NO")
+    out_console.print(table)
+    for text in sizing.shortfalls:
+        _warn(text)
+
+
+def _print_axis_sizing(sizing: SpatialSizing) -> None:
+    table = Table(title="actuators per axis", title_justify="left")
+    for col in ("joint", "axis", "mechanism", "part", "torque_n_m", "needs_met"):
+        table.add_column(col)
+    for s in sizing.axes:
+        table.add_row(esc(f"{s.joint} ({s.site})"), s.axis, s.mechanism, esc(s.part or "-"),
+                      f"{s.torque_needed_n_m:.2f} of {s.torque_available_n_m:.2f}", "yes" if s.needs_met else "NO")
     out_console.print(table)
     for text in sizing.shortfalls:
         _warn(text)

@@ -38,7 +38,7 @@ class _Malformed(Exception):
 
 
 def parse_markers(spec: str | list[str] | tuple[str, ...],
-                  option: str = "problem.markers") -> tuple[SpinePoint, ...]:
+                  option: str = "problem.markers", min_points: int = 2) -> tuple[SpinePoint, ...]:
     """Parse a marker spec (string or list of point strings), bottom to top.
 
     Raises MarkerError naming ``option`` on a malformed or duplicate entry.
@@ -62,8 +62,8 @@ def parse_markers(spec: str | list[str] | tuple[str, ...],
                 raise MarkerError(f"{option}: {item!r} lists a marker twice", settings=(option,))
         name = name or (labels[0] if len(labels) == 1 else f"mean({','.join(labels)})")
         points.append(SpinePoint(name, labels))
-    if len(points) < 2:
-        raise MarkerError(f"{option}: need at least 2 spine markers, bottom to top (got {len(points)})",
+    if len(points) < min_points:
+        raise MarkerError(f"{option}: need at least {min_points} spine markers, bottom to top (got {len(points)})",
                           settings=(option,))
     seen: set[str] = set()
     for p in points:

@@ -102,6 +102,13 @@ class SagittalFrame:
         rel = points - self.origin
         return np.stack([rel @ self.forward, rel @ self.up], axis=-1)
 
+    def body(self, points: np.ndarray) -> np.ndarray:
+        """Body coordinates (x forward, y up, z lateral to the right) of lab
+        points (..., 3) -> (..., 3), m: the sagittal coordinates and the
+        signed distance from the plane."""
+        rel = points - self.origin
+        return np.stack([rel @ self.forward, rel @ self.up, rel @ self.normal], axis=-1)
+
     def out_of_plane(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of lab points from the plane, (..., 3) -> (...), m."""
         return (points - self.origin) @ self.normal

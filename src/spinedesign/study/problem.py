@@ -101,8 +101,18 @@ class ConstraintSpec(_Strict):
     joint_range_deg: tuple[float, float] = (-3.0, 17.0)
     max_depth_mm: float = Field(default=80.0, ge=0, le=MAX_DEPTH_MM)
     max_speed_deg_s: float | None = Field(default=None, gt=0, le=36000)  # 100 turns a second
+    # 3D spines (search.axes): each joint's lateral bend (right positive) and
+    # axial twist (left positive) range. Lateral: a human's thoracolumbar
+    # lateral bend, about +-25-30 deg from T1 to S1 (White & Panjabi), shared
+    # by the 2-4 joints of a robot spine, and the flexion cylinder's 20 deg
+    # span, split evenly, for the second cylinder of a universal joint.
+    # Twist: trunk axial rotation, about +-35-40 deg mostly thoracic, over a
+    # few joints; a rack-and-pinion rotary actuator turns 90-180 deg, so the
+    # human's range, not the part's, limits it.
+    lateral_range_deg: tuple[float, float] = (-10.0, 10.0)
+    twist_range_deg: tuple[float, float] = (-15.0, 15.0)
 
-    @field_validator("joint_range_deg")
+    @field_validator("joint_range_deg", "lateral_range_deg", "twist_range_deg")
     @classmethod
     def _ordered(cls, v: tuple[float, float]) -> tuple[float, float]:
         lo, hi = v
@@ -123,6 +133,23 @@ class SearchSpec(_Strict):
     verify: bool = False
     per_subject: bool = False
     time_limit_s: float | None = Field(default=None, gt=0, le=1e7)
+    #: The axes offered at every joint; the search decides which each joint
+    #: keeps. Flexion alone is the planar (sagittal) spine.
+    axes: tuple[Literal["flexion", "lateral", "twist"], ...] = ("flexion",)
+
+    @field_validator("axes")
+    @classmethod
+    def _some_axes(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if not v:
+            raise ValueError("offers no axis; give one or more of flexion, lateral, twist")
+        if len(set(v)) != len(v):
+            raise ValueError(f"names an axis twice: {', '.join(v)}")
+        return tuple(a for a in ("flexion", "lateral", "twist") if a in v)
+
+    @property
+    def spatial(self) -> bool:
+        """Whether the spine is 3D (any axis besides flexion)."""
+        return self.axes != ("flexion",)
 
     @field_validator("joints")
     @classmethod
@@ -167,6 +194,10 @@ class ProblemSpec(_Strict):
     search: SearchSpec = SearchSpec()
     hardware: HardwareSpec = HardwareSpec()
     sweep: dict[str, Any] = Field(default_factory=dict)  # spinedesign sweep: dotted key -> values
+    #: 3D spines: off-midline markers riding on a link, by the link:
+    #: "base", "top", or a spine marker (the link that carries it) ->
+    #: recorded marker names, e.g. {"base": ["LPSI", "RPSI"]}.
+    attach: dict[str, list[str]] = Field(default_factory=dict)
     base_dir: str = "."
 
     @field_validator("name")
@@ -180,9 +211,28 @@ class ProblemSpec(_Strict):
             raise ValueError(f"{v!r} contains a control character; give the study a one-line name")
         return v
 
+    def record(self) -> dict:
+        """The problem as design.json records it: every key, except the 3D
+        ones (:data:`SPATIAL_KEYS`) while they keep their defaults, so a
+        planar study's record is what it was before 3D spines existed."""
+        raw = self.model_dump(mode="json")
+        defaults = {"constraints": ConstraintSpec(), "search": SearchSpec()}
+        for section, key in SPATIAL_KEYS:
+            if section is None:
+                if not getattr(self, key):
+                    raw.pop(key)
+            elif getattr(getattr(self, section), key) == getattr(defaults[section], key):
+                raw[section].pop(key)
+        return raw
+
     def resolve(self, path: str) -> Path:
         p = Path(path).expanduser()
         return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+#: The keys 3D spines added: (section or None, key).
+SPATIAL_KEYS: tuple[tuple[str | None, str], ...] = (
+    ("constraints", "lateral_range_deg"), ("constraints", "twist_range_deg"), ("search", "axes"), (None, "attach"))
 
 
 def parse_joint_range(text: str, option: str = "constraints.joint_range_deg",

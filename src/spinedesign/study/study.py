@@ -45,6 +45,10 @@ class LoadedTrial:
     trial: Trial
     xy: np.ndarray
     frame: SagittalFrame
+    #: 3D studies only (``search.axes``): body coordinates (forward, up,
+    #: lateral to the right) of the spine markers then the attached ones,
+    #: (n_frames, P, 3), m, in the base frame as ``xy``; None in a planar study.
+    xyz: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,8 @@ class Study:
     constraints: Constraints
     plane_per: dict[str, str]  # per subject: "subject", "trial" or "study" (plane.per = "auto" resolved)
     base: "BaseChoice"
+    attached: "Attached | None" = None  # 3D studies: the off-midline points and their links
+    references3d: dict[str, np.ndarray] | None = None  # 3D studies: per subject, (P, 3), m
 
     @property
     def name(self) -> str:
@@ -104,6 +110,14 @@ class Study:
         owner = np.concatenate([np.full(len(t.xy), self.subjects.index(t.subject)) for t in chosen])
         return data, owner
 
+    def pooled3d(self) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        """A 3D study's frames, subject by subject as :meth:`pooled`: body
+        coordinates (T, P, 3), m, each frame's trial index and the trial names."""
+        chosen = [t for s in self.subjects for t in self.trials if t.subject == s]
+        xyz = np.concatenate([t.xyz for t in chosen])
+        trial = np.concatenate([np.full(len(t.xyz), k) for k, t in enumerate(chosen)])
+        return xyz, trial, tuple(t.name for t in chosen)
+
     @property
     def rate_hz(self) -> float:
         """The common sampling rate, Hz; ProblemError if the trials differ."""
@@ -114,11 +128,56 @@ class Study:
         return rates[0]
 
 
+@dataclass(frozen=True)
+class Attached:
+    """Off-midline points of a 3D study: their names and, per point, the
+    spine marker whose link carries it (0 for the base, M-1 for the top)."""
+
+    points: tuple[SpinePoint, ...]
+    owners: tuple[int, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.points)
+
+
+def attached_points(spec: ProblemSpec, spine: tuple[SpinePoint, ...]) -> Attached:
+    """The problem's attach table as points and owners; ProblemError naming
+    the key on an unknown link, a marker given twice or a spine marker."""
+    if spec.attach and not spec.search.spatial:
+        raise ProblemError("problem.attach: off-midline markers take part in 3D spines only; offer lateral or twist "
+                           "in search.axes, or leave attach out", settings=("problem.attach", "search.axes"))
+    names = [p.name for p in spine]
+    points, owners = [], []
+    for link, markers in spec.attach.items():
+        if link == "base":
+            owner = 0
+        elif link == "top":
+            owner = len(names) - 1
+        elif link in names:
+            owner = names.index(link)
+        else:
+            raise ProblemError(f"problem.attach {link!r}: not a link; give base, top or a spine marker "
+                               f"({', '.join(names)})", settings=("problem.attach",))
+        for point in parse_markers(markers, option="problem.attach", min_points=1):
+            points.append(point)
+            owners.append(owner)
+    taken = {lab for p in spine for lab in p.labels}
+    seen: set[str] = set()
+    for p in points:
+        if p.name in seen or set(p.labels) & taken:
+            raise ProblemError(f"problem.attach: marker {p.name!r} is given twice or is a spine marker",
+                               settings=("problem.attach",))
+        seen.add(p.name)
+    return Attached(tuple(points), tuple(owners))
+
+
 def load_study(spec: ProblemSpec) -> Study:
     """Read every trial, project it to the sagittal plane and build the
     reference posture. Raises a SpineDesignError naming the file, marker or
     key on bad input."""
     points = parse_markers(spec.markers, option="markers")
+    attached = attached_points(spec, points) if spec.search.spatial or spec.attach else None
     names, raws, spines = [], [], []
     for ts in spec.trials:
         path = spec.resolve(ts.file)
@@ -138,7 +197,11 @@ def load_study(spec: ProblemSpec) -> Study:
         _check_length(spath, static, points)
     options = PlaneOptions(spec.plane.up, spec.plane.forward, spec.plane.planarity_warn_mm)
     recordings = [Recording(n, t, sp, rest_frames(spec.reference.rest_seconds, t.rate_hz)) for n, t, sp in zip(names, raws, spines)]
-    per, keys, frames = orient_recordings(recordings, [ts.subject for ts in spec.trials], spec.plane.per, options)
+    # A 3D spine is fitted in one body frame per person: under "auto", the
+    # per-trial planes that differing motions' spreads give would turn each
+    # trial's frame about the vertical by a few degrees.
+    per_option = "subject" if attached is not None and spec.plane.per == "auto" else spec.plane.per
+    per, keys, frames = orient_recordings(recordings, [ts.subject for ts in spec.trials], per_option, options)
     plan = planarity([frames[k] for k in keys], spines, tuple(p.name for p in points), options.planarity_warn_mm)
     for row in plan.rows():
         if row["out_of_plane_rms_mm"] > options.planarity_warn_mm:
@@ -149,16 +212,31 @@ def load_study(spec: ProblemSpec) -> Study:
     loaded = []
     for ts, name, trial, spine, key in zip(spec.trials, names, raws, spines, keys):
         xy = frames[key].project(spine)
+        xyz = None
+        if attached is not None:
+            lab = np.concatenate([spine, spine_positions(trial, attached.points)], axis=1) if attached.points \
+                else spine
+            xyz = frames[key].body(lab)
         if base.kind == "follow":
             xy = xy - xy[:, :1]
+            if xyz is not None:
+                xyz = xyz - xyz[:, :1]
         loaded.append(LoadedTrial(name, ts.subject, ts.motion or name, spec.resolve(ts.file), trial, xy,
-                                  frames[key]))
+                                  frames[key], xyz))
     static_key = keys[0]
     references = {subj: _reference(spec, frames[static_key], [t for t in loaded if t.subject == subj], static,
                                    base.kind)
                   for subj in dict.fromkeys(t.subject for t in loaded)}
+    references3d = None
+    if attached is not None:
+        if spec.reference.kind == "static":
+            raise ProblemError("reference.kind 'static' is planar only; 3D spines take the rest frames "
+                               "(reference.kind = 'rest') or the mean", settings=("reference.kind", "search.axes"))
+        names3 = [p.name for p in points] + list(attached.names)
+        references3d = {subj: _average_posture(spec, [t for t in loaded if t.subject == subj], names3, "xyz")
+                        for subj in dict.fromkeys(t.subject for t in loaded)}
     return Study(spec, points, tuple(loaded), frames, plan, references, Constraints.from_spec(spec.constraints),
-                 per, base)
+                 per, base, attached, references3d)
 
 
 def orient_recordings(recordings: list[Recording], subjects: list[str], per_option: str,
@@ -315,18 +393,28 @@ def _reference(spec: ProblemSpec, frame: SagittalFrame, trials: list[LoadedTrial
         xy = frame.project(static)
         if base == "follow":
             xy = xy - xy[:, :1]
-        stack = xy
-    elif kind == "mean":
-        stack = np.concatenate([t.xy for t in trials])
+        return _mean_posture(xy, kind, [p.name for p in parse_markers(spec.markers)])
+    return _average_posture(spec, trials, [p.name for p in parse_markers(spec.markers)], "xy")
+
+
+def _average_posture(spec: ProblemSpec, trials: list[LoadedTrial], names: list[str], field: str) -> np.ndarray:
+    """The mean or rest posture of trials' ``field`` ("xy" or "xyz"), m."""
+    kind = spec.reference.kind
+    if kind == "mean":
+        stack = np.concatenate([getattr(t, field) for t in trials])
     else:
-        parts = []
-        for t in trials:
-            parts.append(t.xy[:rest_frames(spec.reference.rest_seconds, t.trial.rate_hz)])
-        stack = np.concatenate(parts)
+        stack = np.concatenate([getattr(t, field)[:rest_frames(spec.reference.rest_seconds, t.trial.rate_hz)]
+                                for t in trials])
+    return _mean_posture(stack, kind, names)
+
+
+def _mean_posture(stack: np.ndarray, kind: str, names: list[str]) -> np.ndarray:
+    """The mean over frames of a stack of postures, NaN-aware; DataError
+    naming the first marker missing in every frame."""
     observed = (~np.isnan(stack)).sum(axis=0)
     ref = np.nansum(stack, axis=0) / np.maximum(observed, 1)
     ref[observed == 0] = np.nan
     if np.isnan(ref).any():
-        bad = [p.name for p, r in zip(parse_markers(spec.markers), ref) if np.isnan(r).any()]
+        bad = [n for n, r in zip(names, ref) if np.isnan(r).any()]
         raise DataError(f"reference ({kind}): marker {bad[0]!r} is missing in every reference frame")
     return ref
