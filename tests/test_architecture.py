@@ -12,8 +12,9 @@ import pytest
 
 
 #: Each stage and the rank it sits at: a module may import its own stage or
-#: any stage of lower rank. The modes are two siblings over their shared
-#: interface (modes.base); the registry (the modes package) sits above both.
+#: any stage of lower rank. The modes are siblings over their shared
+#: interface (modes.base); the 3D design mode reuses the planar design mode's
+#: bands, so it sits just above it; the registry (the modes package) sits above all.
 RANKS = {
     "errors": 0, "interrupt": 0, "threads": 0, "__init__": 0,
     "files": 1,
@@ -22,7 +23,7 @@ RANKS = {
     "kinematics": 4,
     "synthetic": 5,
     "dimension": 5,
-    "modes.base": 6, "modes.paper": 6.5, "modes.design": 6.5, "modes": 7,
+    "modes.base": 6, "modes.paper": 6.5, "modes.design": 6.5, "modes.spatial": 6.6, "modes": 7,
     "robot": 8,
     "outputs": 9,
     "pipeline": 10,

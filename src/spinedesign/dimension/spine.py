@@ -42,9 +42,14 @@ class Joint:
 
     name: str  # the top marker of the link below it
     site: int
-    centre_m: np.ndarray  # (2,) reference posture, base frame
+    centre_m: np.ndarray  # (2,) reference posture, base frame; (3,) forward, up, lateral in a 3D spine
     range_needed_rad: tuple[float, float]
     range_allowed_rad: tuple[float, float]
+    #: 3D spines: the joint's axes and, per axis, its needed and allowed
+    #: ranges (``range_*_rad`` then repeat the first axis'); empty in a planar spine.
+    axes: tuple[str, ...] = ()
+    axis_needed_rad: tuple[tuple[float, float], ...] = ()
+    axis_allowed_rad: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -103,11 +108,12 @@ def violations(design: SpineDesign, tol_rad: float = 1e-9, tol_m: float = 1e-9) 
     """Every way the design breaks its constraints (empty when it is valid)."""
     out = []
     for j in design.joints:
-        lo, hi = j.range_allowed_rad
-        need_lo, need_hi = j.range_needed_rad
-        if need_lo < lo - tol_rad or need_hi > hi + tol_rad:
-            out.append(f"joint {j.name}: fitted angles {np.rad2deg(need_lo):.3f}..{np.rad2deg(need_hi):.3f} deg "
-                       f"leave the allowed {np.rad2deg(lo):g}..{np.rad2deg(hi):g} deg")
+        per_axis = zip(j.axes, j.axis_needed_rad, j.axis_allowed_rad) if j.axes else \
+            [("", j.range_needed_rad, j.range_allowed_rad)]
+        for axis, (need_lo, need_hi), (lo, hi) in per_axis:
+            if need_lo < lo - tol_rad or need_hi > hi + tol_rad:
+                out.append(f"joint {j.name}{' ' + axis if axis else ''}: fitted angles {np.rad2deg(need_lo):.3f}.."
+                           f"{np.rad2deg(need_hi):.3f} deg leave the allowed {np.rad2deg(lo):g}..{np.rad2deg(hi):g} deg")
     for link in design.links:
         if link.name == "link" and link.length_m < design.min_link_m - tol_m:
             out.append(f"link {link.start}-{link.end}: {link.length_m * 1000:.1f} mm is shorter than the "

@@ -80,6 +80,8 @@ class ErrorPlot:
     chosen_label: str
     chosen_n: int
     chosen_mm: float
+    x_label: str = "number of movable joints"
+    y_label: str = "RMS marker error (mm)"
 
 
 class Mode(Protocol):
@@ -131,6 +133,9 @@ class Mode(Protocol):
         """What is proven about the chosen design: ``claim`` (one line for
         the summary), ``angles`` (its certificate, or None) and ``search``
         (how the structure choice is settled)."""
+
+    #: The error plot's file name.
+    error_plot_file: str
 
     def error_plot(self, result: ModeResult) -> ErrorPlot:
         """The error-against-joints plot's content."""

@@ -236,6 +236,8 @@ class DesignMode:
                          tuple(result.best[k].fit.rms_m * 1000 for k in ks), {}, c.label, c.n_joints,
                          c.fit.rms_m * 1000)
 
+    error_plot_file = "error_vs_joints.png"
+
     def posture_fit(self, result: DesignSearchResult, n_joints: int, group: int):
         return result.best[n_joints].fit
 

@@ -162,6 +162,8 @@ class PaperMode:
                          tuple(result.best[k].fit.rms_m * 1000 for k in ks), per_subject, c.label, c.n_joints,
                          c.fit.rms_m * 1000)
 
+    error_plot_file = "error_vs_joints.png"
+
     def posture_fit(self, result: SearchResult, n_joints: int, group: int):
         return result.best[n_joints].fit.parts[group]
 
