@@ -12,11 +12,15 @@ import numpy as np
 
 from spinedesign.dimension.spine import SpineDesign, check_design
 from spinedesign.errors import DataError, SizingError
-from spinedesign.modes import of as mode_of
+from spinedesign.modes import for_problem
 from spinedesign.modes.base import ModeResult
 from spinedesign.outputs.record import design_record
-from spinedesign.robot.description import Robot, design_from_dict
-from spinedesign.robot.sizing import Catalog, Sizing, load_catalog, size_robot
+from spinedesign.outputs.exports import render_exports
+from spinedesign.outputs.spatial_outputs import render_spatial_exports
+from spinedesign.robot.description import Robot
+from spinedesign.robot.designs import robot_from_dict, size_any
+from spinedesign.robot.sizing import Catalog, Sizing, load_catalog
+from spinedesign.robot.spatial import SpatialRobot
 from spinedesign.study.problem import ProblemSpec
 from spinedesign.study.study import Study
 
@@ -36,12 +40,12 @@ def study_catalog(spec: ProblemSpec) -> Catalog:
 
 def search_study(study: Study, progress: Callable[[int, int], None] | None = None) -> ModeResult:
     """Search the structures of a study in its mode (or fit the one given)."""
-    return mode_of(study.spec.search.mode).search(study, progress)
+    return for_problem(study.spec).search(study, progress)
 
 
 def dimension(study: Study, result: ModeResult) -> SpineDesign:
     """The chosen structure of a search as a dimensioned spine."""
-    return mode_of(study.spec.search.mode).dimension(study, result)
+    return for_problem(study.spec).dimension(study, result)
 
 
 def finish(study: Study, result: ModeResult, design: SpineDesign, catalog: Catalog,
@@ -51,8 +55,16 @@ def finish(study: Study, result: ModeResult, design: SpineDesign, catalog: Catal
     check_design(design)
     check_plausible(study, design)
     record = design_record(study, result, design)
-    robot = design_from_dict(record, where="the fitted design")
+    robot = robot_from_dict(record, where="the fitted design")
     return record, robot, sized(robot, catalog, allow_shortfall)
+
+
+def render_robot(robot: Robot | SpatialRobot, sizing, kinds: list[str] | tuple[str, ...], folder, catalog: Catalog) -> None:
+    """Render the manufacturing outputs ``kinds`` of a sized robot, planar or 3D, into ``folder``."""
+    if isinstance(robot, SpatialRobot):
+        render_spatial_exports(robot, sizing, kinds, folder, catalog=catalog)
+    else:
+        render_exports(robot, sizing, kinds, folder)
 
 
 def check_plausible(study: Study, design: SpineDesign) -> None:
@@ -69,10 +81,10 @@ def check_plausible(study: Study, design: SpineDesign) -> None:
             "the units, and that the markers run bottom to top along the back")
 
 
-def sized(robot: Robot, catalog: Catalog, allow_shortfall: bool) -> Sizing:
+def sized(robot: Robot | SpatialRobot, catalog: Catalog, allow_shortfall: bool) -> Sizing:
     """Size the robot's actuators; SizingError on a shortfall unless allowed
     (then the outputs carry the flags)."""
-    sizing = size_robot(robot, catalog)
+    sizing = size_any(robot, catalog)
     if not sizing.ok and not allow_shortfall:
         more = f" (and {len(sizing.shortfalls) - 1} more)" if len(sizing.shortfalls) > 1 else ""
         raise SizingError(f"{sizing.shortfalls[0]}{more}; use a hardware.catalog with stronger parts, lighten the "

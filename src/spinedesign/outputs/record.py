@@ -19,7 +19,7 @@ from spinedesign import __version__
 from spinedesign.dimension.spine import SpineDesign
 from spinedesign.files.digest import file_sha256
 from spinedesign.kinematics.chain import Chain
-from spinedesign.modes import of as mode_of
+from spinedesign.modes import for_problem
 from spinedesign.modes.base import ModeResult
 from spinedesign.robot.description import FORMAT_VERSION
 from spinedesign.study.study import Study
@@ -35,7 +35,7 @@ def links_table(design: SpineDesign) -> pd.DataFrame:
 
 def design_record(study: Study, result: ModeResult, design: SpineDesign) -> dict:
     """design.json's content for the chosen design of a search."""
-    mode = mode_of(study.spec.search.mode)
+    mode = for_problem(study.spec)
     return {
         "mode": mode.name,
         **_common(study, design),
@@ -45,7 +45,7 @@ def design_record(study: Study, result: ModeResult, design: SpineDesign) -> dict
         **mode.reference_record(study, result),
         "markers": list(study.marker_names),
         **_robot_block(study, *mode.robot_motion(study, result, design)),
-        "problem": study.spec.model_dump(mode="json"),
+        "problem": study.spec.record(),
         "versions": _versions(),
     }
 
@@ -63,11 +63,18 @@ def _common(study: Study, design: SpineDesign) -> dict:
         "centres_mm": [np.round(j.centre_m * 1000, 2).tolist() for j in design.joints],
         "link_lengths_mm": [round(link.length_m * 1000, 2) for link in design.links if link.name == "link"],
         "links": links_table(design).to_dict(orient="records"),
-        "range_needed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
-                             (j.range_needed_rad for j in design.joints)],
-        "range_allowed_deg": [[round(float(deg(a)), 3), round(float(deg(b)), 3)] for a, b in
-                              (j.range_allowed_rad for j in design.joints)],
+        "range_needed_deg": [_ranges_deg(j.axes, j.axis_needed_rad, j.range_needed_rad) for j in design.joints],
+        "range_allowed_deg": [_ranges_deg(j.axes, j.axis_allowed_rad, j.range_allowed_rad) for j in design.joints],
     }
+
+
+def _ranges_deg(axes: tuple[str, ...], per_axis: tuple[tuple[float, float], ...],
+                planar: tuple[float, float]) -> list[float] | dict[str, list[float]]:
+    """A joint's range in degrees: [lo, hi] in a planar spine, per axis in a 3D one."""
+    def deg(r: tuple[float, float]) -> list[float]:
+        return [round(float(np.rad2deg(r[0])), 3), round(float(np.rad2deg(r[1])), 3)]
+
+    return {a: deg(r) for a, r in zip(axes, per_axis)} if axes else deg(planar)
 
 
 def _robot_block(study: Study, chain: Chain, origin: np.ndarray, trial_q: list[np.ndarray]) -> dict:
@@ -86,7 +93,7 @@ def _robot_block(study: Study, chain: Chain, origin: np.ndarray, trial_q: list[n
         "origin_mm": np.round(origin * 1000, 6).tolist(),
         "robot": {"centres_mm": np.round((chain.centres - origin) * 1000, 6).tolist(),
                   "markers_mm": np.round((chain.shape - origin) * 1000, 6).tolist(),
-                  "starts": list(chain.structure.starts)},
+                  "starts": list(chain.structure.starts), **_spatial_robot(study, chain)},
         "motion": motion,
         "data": [{"trial": t.name, "subject": t.subject, "file": str(t.path), "format": t.trial.meta.get("format"),
                   "sha256": file_sha256(t.path), "n_frames": int(len(t.xy)), "rate_hz": float(t.trial.rate_hz),
@@ -94,6 +101,16 @@ def _robot_block(study: Study, chain: Chain, origin: np.ndarray, trial_q: list[n
                  for t in study.trials],
         "hardware": hardware,
     }
+
+
+def _spatial_robot(study: Study, chain) -> dict:
+    """A 3D robot's axes, attached points' owners and point names ({} for a planar chain)."""
+    axes = getattr(chain.structure, "axes", None)
+    if axes is None:
+        return {}
+    attached = study.attached.names if study.attached is not None else ()
+    return {"axes": [list(a) for a in axes], "owners": list(chain.structure.owners),
+            "point_names": list(study.marker_names) + list(attached)}
 
 
 def plane_record(study: Study) -> dict:

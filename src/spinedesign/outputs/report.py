@@ -19,12 +19,14 @@ from matplotlib.figure import Figure
 from spinedesign.dimension.spine import SpineDesign
 from spinedesign.files.names import plot_text
 from spinedesign.kinematics.chain import forward, joint_positions
-from spinedesign.modes import of as mode_of
+from spinedesign.kinematics.spatial import forward as forward3, joint_positions as joint_positions3
+from spinedesign.modes import for_problem
 from spinedesign.modes.base import ErrorPlot, ModeResult
 from spinedesign.outputs.record import design_record
+from spinedesign.outputs.spatial_views import views_figure
 from spinedesign.study.study import Study
 
-OUTPUT_FILES = ("structures.csv", "design.json", "error_vs_joints.png", "postures.png")
+OUTPUT_FILES = ("structures.csv", "design.json", "error_vs_joints.png", "postures.png", "error_vs_axes.png")
 
 #: How each kind of point of the error plot is drawn.
 _POINT_STYLES = {
@@ -47,8 +49,8 @@ def error_figure(plot: ErrorPlot) -> Figure:
                 label=plot_text(f"best for subject {subj}"), zorder=3)
     ax.plot([plot.chosen_n], [plot.chosen_mm], "*", ms=16, color="C3", label=plot_text(f"design: {plot.chosen_label}"),
             zorder=4)
-    ax.set_xlabel("number of movable joints")
-    ax.set_ylabel("RMS marker error (mm)")
+    ax.set_xlabel(plot.x_label)
+    ax.set_ylabel(plot.y_label)
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
     ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
@@ -68,7 +70,7 @@ def postures_figure(study: Study, result: ModeResult) -> Figure:
     group = 0
     data = study.groups()[group].data
     xy = data.xy
-    mode = mode_of(study.spec.search.mode)
+    mode = for_problem(study.spec)
     top = xy[:, -1, 0] - xy[:, 0, 0]
     frames = [int(np.nanargmax(top)), int(np.nanargmin(top))]
     ks = sorted(result.best)
@@ -100,13 +102,30 @@ def postures_figure(study: Study, result: ModeResult) -> Figure:
     return fig
 
 
+def spatial_postures_figure(study: Study, design: SpineDesign) -> Figure:
+    """A 3D study's measured and fitted postures of the chosen design from the
+    side, the front and above, at rest and at the frames where the top marker
+    leans furthest forward and furthest sideways."""
+    fit = design.score.fit
+    xyz, _, _ = study.pooled3d()
+    top = xyz[:, len(study.marker_names) - 1] - xyz[:, 0]
+    frames = sorted({0, int(np.nanargmax(top[:, 0])), int(np.nanargmax(np.abs(top[:, 2])))})
+    return views_figure(xyz[frames], forward3(fit.chain, fit.q[frames]), joint_positions3(fit.chain, fit.q[frames]),
+                        list(range(len(frames))), n_spine=len(study.marker_names),
+                        title=plot_text(f"{study.name}: {design.label}, RMS {design.rms_m * 1000:.2f} mm "
+                                        f"(frames {', '.join(map(str, frames))})"))
+
+
 def render_outputs(folder: Path, study: Study, result: ModeResult, design: SpineDesign,
                    record: dict | None = None) -> None:
     """Render the fit's outputs (:data:`OUTPUT_FILES`) into ``folder``
     (``record``: the design.json content, if made already)."""
-    mode = mode_of(study.spec.search.mode)
+    mode = for_problem(study.spec)
     mode.structures_table(result).to_csv(folder / "structures.csv", index=False, float_format="%.6g")
     record = record if record is not None else design_record(study, result, design)
     (folder / "design.json").write_text(json.dumps(record, indent=2) + "\n")
-    error_figure(mode.error_plot(result)).savefig(folder / "error_vs_joints.png")
-    postures_figure(study, result).savefig(folder / "postures.png")
+    error_figure(mode.error_plot(result)).savefig(folder / mode.error_plot_file)
+    if study.attached is None:
+        postures_figure(study, result).savefig(folder / "postures.png")
+    else:
+        spatial_postures_figure(study, design).savefig(folder / "postures.png")

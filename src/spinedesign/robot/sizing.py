@@ -29,6 +29,11 @@ on its axis; the head sits ``head_offset_mm`` beyond the top marker along the
 top link and the arms at the top marker; valves sit on the base manifold.
 Gravity points down (-y); torques are about each joint axis, flexion positive.
 
+The catalogue also lists universal joints (kind ``ujoint``) and rotary
+actuators (kind ``rotary``) for the 3D sizing of
+:mod:`spinedesign.robot.spatial_sizing`; the planar sizing never picks them,
+and a catalogue may leave them (and their columns) out.
+
 SI units inside: metres, kilograms, newtons, seconds, radians.
 """
 
@@ -54,7 +59,8 @@ MAX_LEVER_ANGLE_RAD = np.deg2rad(80.0)
 
 #: Every catalogue column and what it means (units in the names).
 CATALOG_COLUMNS: dict[str, str] = {
-    "kind": "extrusion, axle, bearing, bracket, fitting, valve, fastener, lever, cylinder, guide or damper",
+    "kind": "extrusion, axle, bearing, bracket, fitting, valve, fastener, lever, cylinder, guide, damper, "
+            "ujoint or rotary (the last two for 3D spines only)",
     "part": "part number (unique)",
     "description": "free text",
     "unit_mass_kg": "mass of one part, kg (all kinds but extrusion)",
@@ -66,11 +72,17 @@ CATALOG_COLUMNS: dict[str, str] = {
     "rod_mm": "cylinder rod diameter, mm",
     "stroke_mm": "cylinder standard stroke, mm (one row per stroke)",
     "max_speed_mm_s": "cylinder's highest rated piston speed, mm/s",
-    "max_pressure_mpa": "cylinder's rated pressure, MPa",
+    "max_pressure_mpa": "cylinder's or rotary actuator's rated (highest) pressure, MPa",
     "lever_arm_mm": "lever arm from the joint axis to the rod's line, mm",
     "travel_mm": "guide or damper travel, mm",
     "damping_n_s_per_m": "damper coefficient, N s/m",
+    "rated_torque_n_m": "ujoint: rated torque through the joint, N m; rotary: output torque at rated_pressure_mpa, N m",
+    "rated_pressure_mpa": "rotary: the pressure its rated_torque_n_m is given at, MPa (torque scales with pressure)",
+    "angle_deg": "rotary: rotation range, deg; ujoint: largest angle between its two shafts, deg",
 }
+
+#: Columns only the 3D kinds use: a catalogue without them reads as if they were empty.
+_OPTIONAL_COLUMNS = ("rated_torque_n_m", "rated_pressure_mpa", "angle_deg")
 
 #: Largest catalogue file read, bytes (the shipped one is 6 KiB).
 MAX_CATALOG_BYTES = 16 * 1024 ** 2
@@ -82,6 +94,7 @@ CATALOG_LIMITS: dict[str, float] = {
     "unit_mass_kg": 100.0, "unit_cost_eur": 1e6, "qty_per_joint": 1000, "mass_per_m_kg": 100.0,
     "cost_per_m_eur": 1e6, "bore_mm": 1000.0, "rod_mm": 1000.0, "stroke_mm": 5000.0, "max_speed_mm_s": 1e5,
     "max_pressure_mpa": 100.0, "lever_arm_mm": 1000.0, "travel_mm": 5000.0, "damping_n_s_per_m": 1e7,
+    "rated_torque_n_m": 1e5, "rated_pressure_mpa": 100.0, "angle_deg": 3600.0,
 }
 
 #: Columns that each kind must fill (besides kind, part, description).
@@ -98,7 +111,12 @@ _NEEDS: dict[str, tuple[str, ...]] = {
                  "max_pressure_mpa"),
     "guide": ("unit_mass_kg", "unit_cost_eur", "travel_mm"),
     "damper": ("unit_mass_kg", "unit_cost_eur", "travel_mm", "damping_n_s_per_m"),
+    "ujoint": ("unit_mass_kg", "unit_cost_eur", "rated_torque_n_m", "angle_deg"),
+    "rotary": ("unit_mass_kg", "unit_cost_eur", "rated_torque_n_m", "rated_pressure_mpa", "max_pressure_mpa",
+               "angle_deg"),
 }
+#: Kinds only a 3D spine needs: a catalogue may have none of them.
+_OPTIONAL_KINDS = ("ujoint", "rotary")
 _MODULE_KINDS = ("axle", "bearing", "bracket")
 _PER_JOINT_KINDS = ("fitting", "valve", "fastener")
 
@@ -150,6 +168,9 @@ def load_catalog(path: str | Path | None = None) -> Catalog:
         table = pd.read_csv(BytesIO(data), comment="#", dtype={"kind": str, "part": str, "description": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise DataError(f"{p}: not a readable CSV catalogue ({' '.join(str(exc).split())})") from None
+    for c in _OPTIONAL_COLUMNS:
+        if c not in table.columns:
+            table[c] = np.nan
     missing = [c for c in CATALOG_COLUMNS if c not in table.columns]
     if missing:
         raise DataError(f"{p}: catalogue column {missing[0]!r} is missing (columns: {', '.join(CATALOG_COLUMNS)})")
@@ -190,7 +211,7 @@ def _check_rows(p: Path, table: pd.DataFrame) -> None:
     if dup.any():
         raise DataError(f"{p}: part {excerpt(table['part'][dup].iloc[0])} is listed twice")
     for kind in _NEEDS:
-        if not (table["kind"] == kind).any():
+        if kind not in _OPTIONAL_KINDS and not (table["kind"] == kind).any():
             raise DataError(f"{p}: the catalogue has no {kind!r} part; every design needs one")
 
 
