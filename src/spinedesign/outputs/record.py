@@ -51,7 +51,6 @@ def design_record(study: Study, result: ModeResult, design: SpineDesign) -> dict
 
 
 def _common(study: Study, design: SpineDesign) -> dict:
-    deg = np.rad2deg
     return {
         "format_version": FORMAT_VERSION,
         "study": study.name,

@@ -162,11 +162,12 @@ def attached_points(spec: ProblemSpec, spine: tuple[SpinePoint, ...]) -> Attache
         for point in parse_markers(markers, option="problem.attach", min_points=1):
             points.append(point)
             owners.append(owner)
-    taken = {lab for p in spine for lab in p.labels}
-    seen: set[str] = set()
+    # A pair that a spine point averages (SACR=mean(LPSI,RPSI)) may be
+    # attached too: their spread about the midline is what shows the twist.
+    seen = set(names)
     for p in points:
-        if p.name in seen or set(p.labels) & taken:
-            raise ProblemError(f"problem.attach: marker {p.name!r} is given twice or is a spine marker",
+        if p.name in seen:
+            raise ProblemError(f"problem.attach: marker {p.name!r} is given twice or is a spine point",
                                settings=("problem.attach",))
         seen.add(p.name)
     return Attached(tuple(points), tuple(owners))

@@ -16,7 +16,7 @@ import pandas as pd
 from spinedesign.dimension.spine import Joint, SpineDesign, links_of
 from spinedesign.errors import InfeasibleError, ProblemError
 from spinedesign.kinematics.chain import Structure
-from spinedesign.kinematics.spatial import forward, joint_positions
+from spinedesign.kinematics.spatial import forward
 from spinedesign.modes.base import ErrorPlot, PointSet, Progress, parse_joints, trial_angles
 from spinedesign.modes.spatial.fit import SpatialData, min_link_gaps
 from spinedesign.modes.spatial.search import (SpatialScore, SpatialSearchOptions, SpatialSearchResult, feasible,
@@ -138,7 +138,6 @@ class SpatialMode:
         score = result.chosen
         fit, st = score.fit, score.structure
         names = study.marker_names
-        origin = result.rest[0]
         deg = np.rad2deg
         return {
             "dimensions": 3,
