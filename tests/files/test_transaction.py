@@ -188,11 +188,11 @@ def _interrupting(fn):
     return wrapped
 
 
-@pytest.mark.parametrize("phase", ["load_study", "search_study", "finish", "render_outputs", "render_exports"])
+@pytest.mark.parametrize("phase", ["load_study", "search_study", "finish", "render_outputs", "render_robot"])
 @pytest.mark.slow
 def test_ctrl_c_in_each_phase_writes_nothing_and_exits_130(phase, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
-    stage = pipeline if phase in ("search_study", "finish") else api  # where optimize looks the phase up
+    stage = pipeline if phase in ("search_study", "finish", "render_robot") else api  # where optimize looks it up
     monkeypatch.setattr(stage, phase, _interrupting(getattr(stage, phase)))
     code, _, err = run(["optimize", "--mode", "paper", "--max-joints", "1", "--out", out], capsys)
     assert code == 130 and err.strip().splitlines() == ["spinedesign: interrupted; nothing written"], err
