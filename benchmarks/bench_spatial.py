@@ -30,6 +30,7 @@ from spinedesign.synthetic.planted3d import MOTIONS_3D, planted_chain3d  # noqa:
 
 FULL = ("flexion", "lateral", "twist")
 STARTS = (1, 4, 6, 8)
+IPOPT_FRAMES = 1200
 
 
 def frames(d, n: int):
@@ -63,18 +64,22 @@ def main() -> None:
     if not args.skip_ipopt:
         import casadi as ca
 
+        # IPOPT ran over 17 minutes on all 12,000 frames without finishing; both solvers get
+        # the same 1,200 frames here.
+        small = frames(d, IPOPT_FRAMES)
+        t_ours, f_small = best_of(lambda: fit_3d(small, rest), 3)
         st = SpatialStructure(Structure(9, STARTS), (FULL,) * 4)
         opts = SpatialOptions(Constraints())
         t0 = time.perf_counter()
-        prob = casadi_problem(st, data.xyz, rest, opts)
+        prob = casadi_problem(st, small.xyz, rest, opts)
         solver = ca.nlpsol("ipopt", "ipopt", prob["nlp"], {"ipopt.print_level": 0, "print_time": False,
                                                            "ipopt.tol": 1e-10, "ipopt.max_iter": 500})
         out = solver(x0=prob["x0"], lbx=prob["lbx"], ubx=prob["ubx"], lbg=prob["lbg"], ubg=prob["ubg"])
         ti = time.perf_counter() - t0
         sse = float(out["f"]) / 1e6
-        print(f"IPOPT on the same CasADi statement (exact Hessian): {ti:.1f} s, status "
-              f"{solver.stats()['return_status']}, SSE {sse:.6g} vs ours {f3.sse_m2:.6g} m^2 "
-              f"({(sse - f3.sse_m2) / f3.sse_m2:+.2e}); ours is {ti / t3:.0f}x faster")
+        print(f"{IPOPT_FRAMES} frames: IPOPT on the same CasADi statement (exact Hessian): {ti:.1f} s, status "
+              f"{solver.stats()['return_status']}, SSE {sse:.6g} vs ours {f_small.sse_m2:.6g} m^2 "
+              f"({(sse - f_small.sse_m2) / f_small.sse_m2:+.2e}) in {t_ours:.2f} s; ours is {ti / t_ours:.0f}x faster")
     if not args.skip_search:
         d10 = planted_chain3d(seed=0, seconds_per_motion=10000 / 120 / len(MOTIONS_3D) + 0.01)
         sub = frames(d10, 10000)

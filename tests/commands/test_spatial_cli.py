@@ -55,6 +55,8 @@ def test_files_on_the_command_line_recover_the_planted_3d_spine(planted3d, lab, 
     code, _, err = run(["export", "urdf", out / "design.json", "--out", tmp_path / "again"], capsys)
     assert code == 0, err
     assert (tmp_path / "again" / "robot.urdf").read_bytes() == (out / "robot.urdf").read_bytes()
+    code, _, err = run(["animate", out / "design.json", "--out", tmp_path / "anim"], capsys)
+    assert "a 3D design" in one_line_error(code, err)  # the animations are planar: refused, not garbled
 
 
 @pytest.mark.parametrize("args,names", [

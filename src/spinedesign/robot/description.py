@@ -269,6 +269,9 @@ def design_from_dict(raw: dict, where: str = "design") -> Robot:
     """Check a design dict (as written to design.json) and build the robot."""
     if not isinstance(raw, dict):
         raise DataError(f"{where}: expected a JSON object")
+    if raw.get("dimensions") == 3:
+        raise DataError(f"{where}: a 3D design (search.axes); animate, study and the impression workflow "
+                        "take planar designs only (export takes both)")
     version = raw.get("format_version")
     if version != FORMAT_VERSION:
         said = "no format_version" if version is None else f"format_version {version!r}"

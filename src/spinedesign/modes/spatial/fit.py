@@ -262,7 +262,7 @@ def fit_spatial(structure: SpatialStructure, data: SpatialData, rest: np.ndarray
     theta = feasible_start(bands, bands.middle() if theta0 is None else np.asarray(theta0, float),
                            options.min_link_m)
     chain = SpatialChain(structure, bands.centres(theta), rest)
-    q, cost, _ = solve_angles(chain, data, lo, hi, q0)
+    q, cost, unconverged = solve_angles(chain, data, lo, hi, q0)
     f = float(cost.sum())
     damping, iterations = 1e-3, 0
     lam = np.zeros(max(structure.n_joints - 1, 0))
@@ -278,11 +278,14 @@ def fit_spatial(structure: SpatialStructure, data: SpatialData, rest: np.ndarray
             correction = _sr1(correction, hess, theta - previous[0], grad - previous[1])
         step, lam_new = _qp_step(theta, grad, hess + correction + _link_curvature(bands, theta, lam), bands,
                                  options.min_link_m, damping)
+        predicted = -(grad @ step + 0.5 * step @ (hess + correction) @ step)
+        if predicted <= options.rel_tol * f:
+            break  # the model sees nothing left to gain: converged (no line search to spend)
         accepted = False
         for alpha in (1.0, 0.5, 0.25, 0.1):
             cand = theta + alpha * step
             c_chain = SpatialChain(structure, bands.centres(cand), rest)
-            c_q, c_cost, _ = solve_angles(c_chain, data, lo, hi, q)
+            c_q, c_cost, c_bad = solve_angles(c_chain, data, lo, hi, q)
             c_f = float(c_cost.sum())
             if c_f < f:
                 accepted = True
@@ -292,14 +295,14 @@ def fit_spatial(structure: SpatialStructure, data: SpatialData, rest: np.ndarray
                 break
             damping *= 10
             continue
-        predicted = -(grad @ step + 0.5 * step @ hess @ step)
-        small = f - c_f <= options.rel_tol * f and predicted <= options.rel_tol * f
+        small = f - c_f <= options.rel_tol * f
         previous = (theta, grad)
-        theta, chain, q, cost, f, lam = cand, c_chain, c_q, c_cost, c_f, lam_new
+        theta, chain, q, cost, f, lam, unconverged = cand, c_chain, c_q, c_cost, c_f, lam_new, c_bad
         damping = max(damping / 10, 1e-9)
         if small:
             break
-    q, cost, unconverged = solve_angles(chain, data, lo, hi, q, max_iter=100)
+    if unconverged:
+        q, cost, unconverged = solve_angles(chain, data, lo, hi, q, max_iter=200)
     return _result(chain, q, cost, data, bands, lo, hi, theta, unconverged, iterations)
 
 
