@@ -253,16 +253,21 @@ class Robot:
 MAX_DESIGN_BYTES = 256 * 1024 ** 2
 
 
-def load_design(path: str | Path) -> Robot:
-    """Read and check a design.json. Raises DataError with one line naming
-    the file and what is wrong (an older layout, a hand edit that broke it)."""
+def read_design_json(path: str | Path) -> object:
+    """A design.json's content, not yet checked; DataError naming the file
+    if it is no regular file, too large or not JSON."""
     p = Path(path)
     data = read_bounded(p, "design file", MAX_DESIGN_BYTES)  # a regular file, never a FIFO
     try:
-        raw = json.loads(data.decode("utf-8"))
+        return json.loads(data.decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise DataError(f"{p}: not valid JSON ({exc})") from None
-    return design_from_dict(raw, where=str(p))
+
+
+def load_design(path: str | Path) -> Robot:
+    """Read and check a design.json. Raises DataError with one line naming
+    the file and what is wrong (an older layout, a hand edit that broke it)."""
+    return design_from_dict(read_design_json(path), where=str(path))
 
 
 def design_from_dict(raw: dict, where: str = "design") -> Robot:

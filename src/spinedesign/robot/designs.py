@@ -4,12 +4,9 @@ is sized by its own stage."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from spinedesign.errors import DataError
-from spinedesign.files.reading import read_bounded
-from spinedesign.robot.description import MAX_DESIGN_BYTES, Robot, design_from_dict
+from spinedesign.robot.description import Robot, design_from_dict, read_design_json
 from spinedesign.robot.sizing import Catalog, Sizing, size_robot
 from spinedesign.robot.spatial import SpatialRobot, is_spatial_design, size as size_spatial_robot
 from spinedesign.robot.spatial import spatial_robot_from_dict
@@ -23,13 +20,7 @@ def robot_from_dict(raw: dict, where: str = "design") -> Robot | SpatialRobot:
 
 def load_robot(path: str | Path) -> Robot | SpatialRobot:
     """Read and check a design.json, planar or 3D."""
-    p = Path(path)
-    data = read_bounded(p, "design file", MAX_DESIGN_BYTES)  # a regular file, never a FIFO
-    try:
-        raw = json.loads(data.decode("utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
-        raise DataError(f"{p}: not valid JSON ({exc})") from None
-    return robot_from_dict(raw, where=str(p))
+    return robot_from_dict(read_design_json(path), where=str(path))
 
 
 def size_any(robot: Robot | SpatialRobot, catalog: Catalog) -> Sizing | SpatialSizing:

@@ -21,7 +21,6 @@ non-finite values.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -33,10 +32,9 @@ from pydantic import Field, ValidationError
 
 from spinedesign.errors import DataError
 from spinedesign.files.names import check_file_names, check_model_names
-from spinedesign.files.reading import read_bounded
 from spinedesign.kinematics.chain import Structure
 from spinedesign.kinematics.spatial import AXES, SpatialChain, SpatialStructure, forward, joint_positions
-from spinedesign.robot.description import (_ANGLE_TOL_DEG, _LENGTH_TOL_MM, FORMAT_VERSION, MAX_DESIGN_BYTES,
+from spinedesign.robot.description import (_ANGLE_TOL_DEG, _LENGTH_TOL_MM, FORMAT_VERSION, read_design_json,
                                            TrialMotion, _Loose, _MotionBlock, _ProblemBlock)
 from spinedesign.robot.sizing import Catalog, load_catalog
 from spinedesign.robot.spatial_sizing import SpatialSizing, size_spatial
@@ -184,13 +182,7 @@ def is_spatial_design(raw: object) -> bool:
 def load_spatial_design(path: str | Path) -> SpatialRobot:
     """Read and check a 3D design.json. Raises DataError with one line naming
     the file and what is wrong."""
-    p = Path(path)
-    data = read_bounded(p, "design file", MAX_DESIGN_BYTES)  # a regular file, never a FIFO
-    try:
-        raw = json.loads(data.decode("utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
-        raise DataError(f"{p}: not valid JSON ({exc})") from None
-    return spatial_robot_from_dict(raw, where=str(p))
+    return spatial_robot_from_dict(read_design_json(path), where=str(path))
 
 
 def spatial_robot_from_dict(raw: dict, where: str = "design") -> SpatialRobot:

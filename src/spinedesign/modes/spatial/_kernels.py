@@ -78,33 +78,6 @@ def _frame(q, centres, shape, link, joint_of, code, phi, moved, waxis, p):
 
 
 @njit(cache=True)
-def _cholesky_solve(a, rhs, out):
-    """Solve a x = rhs for a small symmetric positive definite a (overwritten by its factor)."""
-    k = a.shape[0]
-    for j in range(k):
-        s = a[j, j]
-        for l in range(j):
-            s -= a[j, l] * a[j, l]
-        d = np.sqrt(max(s, 1e-300))
-        a[j, j] = d
-        for i in range(j + 1, k):
-            s = a[i, j]
-            for l in range(j):
-                s -= a[i, l] * a[j, l]
-            a[i, j] = s / d
-    for i in range(k):
-        s = rhs[i]
-        for l in range(i):
-            s -= a[i, l] * out[l]
-        out[i] = s / a[i, i]
-    for i in range(k - 1, -1, -1):
-        s = out[i]
-        for l in range(i + 1, k):
-            s -= a[l, i] * out[l]
-        out[i] = s / a[i, i]
-
-
-@njit(cache=True)
 def _frame_cost(q, centres, shape, link, joint_of, code, x, w, phi, moved, waxis, p) -> float:
     _frame(q, centres, shape, link, joint_of, code, phi, moved, waxis, p)
     s = 0.0
