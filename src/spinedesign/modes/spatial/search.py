@@ -206,9 +206,6 @@ def search_spatial(data: SpatialData, rest: np.ndarray, names: tuple[str, ...], 
         return SpatialScore(st, st.label(names), "fitted", bound, f, parent.label if parent else "")
 
     # 1. Every axis free: branch and bound per joint count.
-    by_count: dict[int, list[Structure]] = {}
-    for s in structures:
-        by_count.setdefault(s.n_joints, []).append(s)
     feasible_structures, infeasible = [], []
     for s in structures:
         (feasible_structures if feasible(s, rest, fit_opts) else infeasible).append(s)
@@ -283,11 +280,11 @@ def search_spatial(data: SpatialData, rest: np.ndarray, names: tuple[str, ...], 
     chosen = _restarted(chosen, data, rest, options)
     best_axes[chosen.n_axes] = chosen
     scores[(chosen.structure.structure.starts, chosen.structure.axes)] = chosen
-    best_full = {n: _best([s for s in fitted if s.n_joints == n and s.structure.axes == full[s.structure.structure.starts].axes],
+    fitted = [s for s in scores.values() if s.fit is not None]  # the chosen one as restarted
+    best_full = {n: _best([s for s in fitted if s.n_joints == n and s.structure == full[s.structure.starts]],
                           options.tie_tolerance) for n in best_full}
-    rows = list(scores.values()) + [SpatialScore(SpatialStructure(s, tuple(full_axes for _ in s.starts), owners),
-                                                 SpatialStructure(s, tuple(full_axes for _ in s.starts), owners).label(names),
-                                                 "infeasible", np.inf) for s in infeasible]
+    unfit = [SpatialStructure(s, tuple(full_axes for _ in s.starts), owners) for s in infeasible]
+    rows = list(scores.values()) + [SpatialScore(st, st.label(names), "infeasible", np.inf) for st in unfit]
     rows.sort(key=lambda s: (s.n_joints, s.structure.structure.starts, -s.n_axes, _tie_key(s)))
     return SpatialSearchResult(tuple(rows), best_full, best_axes, chosen, tau, data.n_samples, options,
                                time.perf_counter() - t0, rest, names, subjects, complete)
