@@ -205,7 +205,8 @@ def load_study(spec: ProblemSpec) -> Study:
     per, keys, frames = orient_recordings(recordings, [ts.subject for ts in spec.trials], per_option, options)
     plan = planarity([frames[k] for k in keys], spines, tuple(p.name for p in points), options.planarity_warn_mm)
     for row in plan.rows():
-        if row["out_of_plane_rms_mm"] > options.planarity_warn_mm:
+        # A 3D study fits the out-of-plane motion: no warning about it.
+        if attached is None and row["out_of_plane_rms_mm"] > options.planarity_warn_mm:
             log.warning("marker %s moves %.1f mm RMS out of the sagittal plane relative to %s (warn above %.0f mm): "
                         "the motion is not planar", row["marker"], row["out_of_plane_rms_mm"], points[0].name,
                         options.planarity_warn_mm)
