@@ -129,4 +129,24 @@ def run(main, argv: list[str] | None = None) -> int:
     except Interrupted as exc:
         print(exc.line(), file=sys.stderr)
         return exc.exit_code
+    except ImportError as exc:
+        # A signal during a C extension's initialisation (matplotlib's _image,
+        # say) comes back as "ImportError: initialization failed" caused by
+        # our Interrupted: it is the interrupt, not a broken install.
+        cause = _interrupt_in(exc)
+        if cause is None:
+            raise
+        print(cause.line(), file=sys.stderr)
+        return cause.exit_code
+
+
+def _interrupt_in(exc: BaseException) -> "Interrupted | None":
+    """The Interrupted that caused ``exc``, if any (its chain of causes and contexts)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, Interrupted):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
 

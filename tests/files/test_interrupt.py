@@ -45,3 +45,25 @@ def test_other_unraisable_errors_still_reach_the_previous_hook(monkeypatch):
         with interrupt.deferred():
             pass  # nothing held
     assert seen == [ValueError]
+
+
+def test_an_interrupt_inside_a_c_extensions_import_exits_as_the_interrupt(capsys):
+    """SIGTERM during a C extension's initialisation surfaces as ImportError
+    caused by our Interrupted (seen in CI's kill-anywhere test): it exits as
+    the signal, with its one line, not a traceback."""
+    def main(argv):
+        try:
+            raise interrupt.Interrupted(signal.SIGTERM)
+        except interrupt.Interrupted as exc:
+            raise ImportError("initialization failed") from exc
+
+    assert interrupt.run(main, []) == interrupt.Interrupted(signal.SIGTERM).exit_code
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_an_import_error_of_its_own_is_not_hidden():
+    def main(argv):
+        raise ImportError("no module named nowhere")
+
+    with pytest.raises(ImportError):
+        interrupt.run(main, [])

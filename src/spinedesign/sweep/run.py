@@ -228,7 +228,7 @@ def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
         shown = ", ".join(f"{k}={v}" for k, v in params.items())
         flags = {a.key: f"{a.option} {_typed(v)}" for a, v in zip(axes, combo) if a.option}
         spec = problem_from_dict(raw, where=f"sweep case ({shown})", flags=flags)
-        raw = spec.model_dump(mode="json")
+        raw = spec.record()  # as design.json records it: a planar case keeps the id it had before 3D spines
         case_id = hashlib.sha256(_canonical(raw).encode()).hexdigest()[:16]
         if case_id in seen:
             continue
