@@ -24,6 +24,7 @@ reduced cost.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import minimize
@@ -46,10 +47,20 @@ class SpatialData:
     def n_frames(self) -> int:
         return int(self.xyz.shape[0])
 
-    @property
+    @cached_property
     def observed(self) -> np.ndarray:
         """(T, P) True where a point is present."""
         return ~np.isnan(self.xyz).any(axis=-1)
+
+    @cached_property
+    def weights(self) -> np.ndarray:
+        """``observed`` as 0.0 / 1.0, (T, P)."""
+        return self.observed.astype(float)
+
+    @cached_property
+    def xyz0(self) -> np.ndarray:
+        """``xyz`` with missing samples set to zero, (T, P, 3), m."""
+        return np.nan_to_num(self.xyz)
 
     @property
     def n_samples(self) -> int:
@@ -100,10 +111,9 @@ _CODES = {"flexion": 0, "lateral": 1, "twist": 2}
 
 def _kernel_args(chain: SpatialChain, data: SpatialData) -> tuple:
     s = chain.structure
-    w = data.observed.astype(float)
     return (np.ascontiguousarray(chain.centres, float), np.ascontiguousarray(chain.shape, float),
             s.link_of_point.astype(np.int64), s.angle_joint.astype(np.int64),
-            np.array([_CODES[a] for a in s.angle_axis], dtype=np.int64), np.nan_to_num(data.xyz), w)
+            np.array([_CODES[a] for a in s.angle_axis], dtype=np.int64), data.xyz0, data.weights)
 
 
 def solve_angles(chain: SpatialChain, data: SpatialData, lo: np.ndarray, hi: np.ndarray,
