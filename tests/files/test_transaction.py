@@ -80,13 +80,85 @@ def test_a_file_the_tool_did_not_write_is_never_replaced_even_with_force(tmp_pat
     assert _residue(out) == []
 
 
-def test_a_folder_from_before_manifests_counts_the_output_names_as_the_tools(tmp_path):
+def test_a_folder_without_a_manifest_owns_nothing_even_with_force(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
-    (out / "a.txt").write_text("legacy")
-    (out / "user.txt").write_text("user")
-    _write(out, {"a.txt": "new"}, force=True)
-    assert (out / "a.txt").read_text() == "new" and (out / "user.txt").read_text() == "user"
+    (out / "a.txt").write_text("the user's")
+    (out / "traj").mkdir()
+    (out / "traj" / "notes.csv").write_text("the user's notes")
+    with pytest.raises(OutputError, match=r"a\.txt: exists and was not written by spinedesign \(the folder has no "
+                                          r"\.spinedesign-manifest\.json\); move it away"):
+        _write(out, {"a.txt": "new"}, force=True)
+    with pytest.raises(OutputError, match=r"traj/notes\.csv: exists and was not written"):
+        _write(out, {"traj/notes.csv": "ours"}, force=True)
+    _write(out, {"traj/x.csv": "ours", "b.txt": "ours"}, force=True)  # other names: the user's files stay
+    assert _tree(out)["a.txt"] == "the user's" and _tree(out)["traj/notes.csv"] == "the user's notes"
+    assert _tree(out)["traj/x.csv"] == "ours" and _residue(out) == []
+
+
+def test_an_unreadable_manifest_owns_nothing(tmp_path):
+    out = tmp_path / "out"
+    _write(out, {"a.txt": "ours"})
+    (out / MANIFEST).write_text("{")
+    with pytest.raises(OutputError, match="was not written by spinedesign"):
+        _write(out, {"a.txt": "new"}, force=True)
+    assert (out / "a.txt").read_text() == "ours"
+
+
+def _planted_journal(out: Path, **entries) -> None:
+    journal = {"new": ".spinedesign-new-1-x", "old": ".spinedesign-old-1-x", "remove": [], "add": [], "files": []}
+    journal.update(entries)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / transaction.JOURNAL).write_text(json.dumps(journal))
+
+
+@pytest.mark.parametrize("entries, shown", [
+    ({"new": "/tmp"}, "'/tmp'"),
+    ({"old": "../victim"}, "'../victim'"),
+    ({"new": "innocent"}, "'innocent'"),
+    ({"remove": ["../victim/keep.txt"]}, "'../victim/keep.txt'"),
+    ({"remove": ["/etc/hostname"]}, "'/etc/hostname'"),
+    ({"add": ["../../planted/evil.sh"]}, "'../../planted/evil.sh'"),
+    ({"add": ["a/./b"]}, "'a/./b'"),
+    ({"files": [7]}, "7"),
+    ({"remove": ["link/keep.txt"]}, "'link/keep.txt'"),
+])
+def test_a_planted_journal_that_leaves_the_folder_is_refused_and_kept(tmp_path, entries, shown):
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("precious")
+    out = tmp_path / "sub" / "shared"
+    out.mkdir(parents=True)
+    (out / "link").symlink_to(victim)
+    (out / "design.json").write_text("{}")
+    _planted_journal(out, **entries)
+    before = _tree(tmp_path)
+    with pytest.raises(OutputError) as caught:
+        transaction.recover(out)
+    line = str(caught.value)
+    assert line.startswith(f"{out / transaction.JOURNAL}: names {shown}, which ") and "\n" not in line
+    assert "nothing was replayed" in line
+    assert _tree(tmp_path) == before  # nothing moved, deleted or added anywhere; the journal is still there
+    with pytest.raises(OutputError, match="nothing was replayed"):
+        _write(out, {"robot.urdf": "u"})  # every command refuses the folder the same way
+
+
+def test_export_into_a_folder_with_a_planted_journal_is_one_line_and_deletes_nothing(tmp_path, capsys):
+    code, _, _ = run(["optimize", "--mode", "paper", "--max-joints", "1", "--out", tmp_path / "run"], capsys)
+    assert code == 0
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("precious")
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    (shared / "design.json").write_bytes((tmp_path / "run" / "design.json").read_bytes())
+    _planted_journal(shared, new=str(victim), old="../victim", remove=["../victim/keep.txt"],
+                     add=["../../planted/evil.sh"])
+    code, _, err = run(["export", "links", shared / "design.json", "--out", shared], capsys)
+    line = one_line_error(code, err)
+    assert "nothing was replayed" in line and str(shared) in line
+    assert (victim / "keep.txt").read_text() == "precious" and (shared / transaction.JOURNAL).exists()
+    assert not (shared / "links.csv").exists()
 
 
 def test_a_partial_export_keeps_the_rest_of_the_set(tmp_path):

@@ -30,8 +30,17 @@ Each output folder holds a manifest (``.spinedesign-manifest.json``) of the
 files the tool wrote there. ``--force`` replaces only those; a file at an
 output's path that the tool did not write is never replaced (one line asks to
 move it away), and a user's file anywhere else in the folder (also inside
-``trajectories/``) is kept. A folder written before manifests existed counts
-the output names as the tool's.
+``trajectories/``) is kept. A folder without a manifest (written before
+manifests existed, or copied without it) owns nothing: a file there at an
+output's path is refused, with ``--force`` too.
+
+Journals
+--------
+A journal is read from the output folder, which may have been shared or
+downloaded: every path it names must be a plain relative path that stays
+inside the folder (no absolute path, no ``..``, no symlink on the way out),
+and its scratch folders must be the tool's own. A journal that breaks this is
+refused in one line and left where it is for the user to inspect.
 
 Scratch folders carry the writing process's id; the next run removes every
 one whose process is gone (killed with ``kill -9``, a power cut).
@@ -191,7 +200,7 @@ def read_manifest(folder: Path) -> set[str] | None:
     except FileNotFoundError:
         return None
     except (OSError, ValueError, KeyError, TypeError):
-        log.warning("%s: unreadable manifest; counting only the output names as the tool's", folder / MANIFEST)
+        log.warning("%s: unreadable manifest; the tool owns none of the folder's files", folder / MANIFEST)
         return None
 
 
@@ -245,16 +254,18 @@ def recover(out: Path) -> None:
 
 def _replay(out: Path) -> None:
     """Carry out (again) the moves of an in-folder commit's journal; each move
-    is idempotent, so a replay after any interruption ends in the new set."""
+    is idempotent, so a replay after any interruption ends in the new set.
+    OutputError, and nothing moved, if the journal names a path outside
+    ``out`` (:func:`_checked_journal`)."""
     try:
         journal = json.loads((out / JOURNAL).read_text(encoding="utf-8"))
-        new, old = out / journal["new"], out / journal["old"]
-        remove, add = list(journal["remove"]), list(journal["add"])
-        files = list(journal["files"])
-    except (OSError, ValueError, KeyError, TypeError):
+        new, old = journal["new"], journal["old"]
+        remove, add, files = list(journal["remove"]), list(journal["add"]), list(journal["files"])
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         log.warning("%s: unreadable journal of an interrupted run; removed", out / JOURNAL)
         (out / JOURNAL).unlink(missing_ok=True)
         return
+    new, old = _checked_journal(out, new, old, remove + add + files)
     added = set(add)
     for rel in remove:  # the removals all precede the additions
         target = out / rel
@@ -271,6 +282,49 @@ def _replay(out: Path) -> None:
     _remove(new)
     _remove(old)
     _prune_empty(out, {os.path.dirname(r) for r in remove})
+
+
+def _checked_journal(out: Path, new: object, old: object, paths: list) -> tuple[Path, Path]:
+    """The journal's scratch folders, after checking that every path it
+    names stays inside ``out``. OutputError naming the first path that does
+    not (the journal is left for the user to inspect)."""
+    journal = out / JOURNAL
+    for name in (new, old):
+        if not (isinstance(name, str) and name.startswith(f".{TAG}-") and _plain_relative(name)
+                and "/" not in name):
+            raise _journal_error(journal, name, "is not one of the tool's scratch folders")
+    root = out.resolve()
+    for rel in paths:
+        if not (isinstance(rel, str) and _plain_relative(rel)):
+            raise _journal_error(journal, rel, "is not a plain relative path")
+        for base in (out, out / new, out / old):
+            if not _stays_inside(base / rel, root):
+                raise _journal_error(journal, rel, f"leads outside {out}")
+    return out / new, out / old
+
+
+def _plain_relative(rel: str) -> bool:
+    """A relative POSIX path of plain names: not empty, not absolute, no
+    ``.`` or ``..`` part, no NUL or backslash."""
+    parts = rel.split("/")
+    return bool(rel) and "\0" not in rel and "\\" not in rel and not rel.startswith("/") \
+        and all(part not in ("", ".", "..") for part in parts)
+
+
+def _stays_inside(path: Path, root: Path) -> bool:
+    """Whether ``path``'s folder, every symlink on the way resolved, lies in
+    ``root`` (the entry itself may be a symlink: it is moved, not followed)."""
+    try:
+        real = path.parent.resolve()
+    except (OSError, RuntimeError):  # a symlink loop
+        return False
+    return real == root or root in real.parents
+
+
+def _journal_error(journal: Path, entry: object, what: str) -> OutputError:
+    shown = repr(entry)[:80]
+    return OutputError(f"{journal}: names {shown}, which {what}; nothing was replayed (inspect the journal, "
+                       "then remove it)")
 
 
 def _prune_empty(out: Path, folders: Iterable[str]) -> None:
@@ -369,7 +423,7 @@ class OutputSet:
         return read_manifest(self.out) if self.out.is_dir() else set()
 
     def _is_owned(self, rel: str, owned: set[str] | None) -> bool:
-        return rel in owned if owned is not None else _top(rel) in self.names
+        return owned is not None and rel in owned
 
     def _check_existing(self, owned: set[str] | None) -> None:
         """Before any work: an existing output file is an error unless it is
@@ -396,7 +450,8 @@ class OutputSet:
 
     def _check_clash(self, rel: str, owned: set[str] | None) -> None:
         if not self._is_owned(rel, owned):
-            raise OutputError(f"{self.shown / rel}: exists and was not written by spinedesign; move it away")
+            why = "" if owned is not None else f" (the folder has no {MANIFEST})"
+            raise OutputError(f"{self.shown / rel}: exists and was not written by spinedesign{why}; move it away")
         if not self.force:
             raise OutputError(f"{self.shown / rel}: exists; use output.force to overwrite", settings=("output.force",))
 
