@@ -1,5 +1,6 @@
 """Content digests of input files, for provenance (design.json records each
-recording's SHA-256, and the impression study checks it)."""
+recording's SHA-256, and the impression study checks it) and for the sweep's
+case ids (a case is the same case only while its inputs' bytes are)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,17 @@ def file_sha256(path: str | Path) -> str | None:
 
 @functools.lru_cache(maxsize=256)
 def _sha256_of(path: str, mtime_ns: int, size: int) -> str | None:
+    return read_sha256(path)
+
+
+def read_sha256(path: str | Path) -> str | None:
+    """The SHA-256 (hex) of the file's bytes as they are now, read in chunks
+    (recordings can be large), or None if it is not a readable regular file
+    (a FIFO would block)."""
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        if not Path(path).is_file():
+            return None
+        with open(path, "rb") as f:
+            return hashlib.file_digest(f, "sha256").hexdigest()
     except OSError:
         return None
