@@ -37,6 +37,10 @@ from numba import njit, prange
 
 from spinedesign.kinematics._kernels import _gather, _sizes
 
+from spinedesign.files import numba_cache
+
+numba_cache.install()  # a damaged cache file is a miss, not a traceback
+
 
 # Rows of the per-joint table ``ranges`` (N_RANGE, n).
 MID, HALF, COS_MID, SIN_MID, COS_HALF, BOUNDED = range(6)

@@ -21,6 +21,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from spinedesign.files import numba_cache
+
+numba_cache.install()  # a damaged cache file is a miss, not a traceback
+
 # Rows of the per-problem vector scratch ``vec`` (shape (N_VEC, n)).
 _C, _S, _G, _G2, _D, _RHS, _SOL, _TRIAL = range(8)
 N_VEC = 8

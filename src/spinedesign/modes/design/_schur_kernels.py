@@ -25,6 +25,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from spinedesign.files import numba_cache
+
+numba_cache.install()  # a damaged cache file is a miss, not a traceback
+
 
 @njit(cache=True, error_model="numpy")
 def schur_accumulate(out, q, lo, hi, n, pdim, ngram, s_aug, gram, b_buf, k_out, free_out):

@@ -14,6 +14,10 @@ from numba import njit, prange
 
 from spinedesign.kinematics._kernels import _D, _G, _H, _box_qp
 
+from spinedesign.files import numba_cache
+
+numba_cache.install()  # a damaged cache file is a miss, not a traceback
+
 _AXIS = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
