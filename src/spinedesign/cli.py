@@ -5,8 +5,11 @@ Every error caused by the input ends as one line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import logging
+import os
 import signal
 import sys
 from pathlib import Path
@@ -21,12 +24,103 @@ from rich.text import Text
 
 from spinedesign import __version__, api, interrupt
 from spinedesign.errors import SolverError, SpineDesignError
+from spinedesign.files.reading import excerpt
 from spinedesign.robot.spatial_sizing import SpatialSizing
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Design simple robotic spines for androids from human motion capture.")
-out_console = Console(emoji=False)
-err_console = Console(stderr=True, emoji=False)
+
+
+class _Tolerant(io.TextIOBase):
+    """sys.stdout or sys.stderr (looked up at each write, so that captured
+    streams work) for a console whose text is a courtesy: the outputs are
+    written before it is printed, so a closed stream, a full device or a
+    broken pipe must not turn a finished run into a failure (or a
+    traceback). The first failure is remembered (:attr:`failure`) and the
+    stream's file descriptor is pointed at the null device, so that nothing
+    (Python's flush at exit included) writes to it again. A character the
+    stream cannot encode (an ASCII or Latin-1 terminal) is written escaped."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        self._name = name
+        self.failure: OSError | None = None
+
+    def _stream(self):
+        stream = getattr(sys, self._name)
+        return getattr(stream, "rich_proxied_file", stream)  # the real stream behind a progress bar
+
+    @property
+    def encoding(self) -> str:  # rich draws tables in ASCII where the stream is not UTF-8
+        return getattr(self._stream(), "encoding", None) or "utf-8"
+
+    def isatty(self) -> bool:
+        stream = self._stream()
+        try:
+            return stream is not None and not self.failure and stream.isatty()
+        except (OSError, ValueError):
+            return False
+
+    def fileno(self) -> int:
+        stream = self._stream()
+        if stream is None:
+            raise io.UnsupportedOperation("the stream was closed when the command started")
+        return stream.fileno()
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        stream = self._stream()
+        if stream is None or self.failure:
+            return len(text)  # closed when the process started (``>&-``), or failed already
+        try:
+            try:
+                stream.write(text)
+            except UnicodeEncodeError:
+                encoding = self.encoding
+                stream.write(text.encode(encoding, "backslashreplace").decode(encoding))
+        except (OSError, ValueError) as exc:
+            self._fail(stream, exc)
+        return len(text)
+
+    def flush(self) -> None:
+        stream = self._stream()
+        if stream is None or self.failure:
+            return
+        try:
+            stream.flush()
+        except (OSError, ValueError) as exc:
+            self._fail(stream, exc)
+
+    def _fail(self, stream, exc: Exception) -> None:
+        self.failure = exc if isinstance(exc, OSError) else OSError(errno.EBADF, "the stream is closed")
+        try:
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, stream.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+            pass  # no file descriptor (a captured stream): nothing flushes it at exit
+
+
+_stdout, _stderr = _Tolerant("stdout"), _Tolerant("stderr")
+out_console = Console(file=_stdout, emoji=False)
+err_console = Console(file=_stderr, stderr=True, emoji=False)
+
+
+def _name(text: object) -> str:
+    """A name (a label, a file, a part) as the terminal may show it: as it is
+    if printable, else quoted with its control characters escaped
+    (:func:`~spinedesign.files.reading.excerpt`): a recording may carry
+    labels such as ``ESC[2J`` that would clear the screen."""
+    text = str(text)
+    return text if text.isprintable() else excerpt(text)
+
+
+def _line(text: str) -> str:
+    """A line of text with every non-printable character (an ESC, a bidi
+    override, a lone surrogate) as its escape: a path may hold anything."""
+    return "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)
 
 
 class _OneLine(logging.Handler):
@@ -36,7 +130,7 @@ class _OneLine(logging.Handler):
 
 def _warn(text: str) -> None:
     """One warning line; the text is printed as it is (no markup, no emoji codes)."""
-    err_console.print(Text("warning:", style="yellow") + Text(f" {text}"), highlight=False, emoji=False,
+    err_console.print(Text("warning:", style="yellow") + Text(f" {_line(text)}"), highlight=False, emoji=False,
                       soft_wrap=True)
 
 
@@ -94,6 +188,7 @@ FLAGS: dict[str, str] = {
     "animate.mp4": "--mp4",
     "study.trial": "--trial",
     "study.raters": "--raters",
+    "study.seed": "--seed",
     "ratings.allow_missing": "--allow-missing",
 }
 
@@ -216,26 +311,26 @@ def _print_summary(o: api.OptimizeOutcome) -> None:
     n_frames = sum(t.xy.shape[0] for t in o.study.trials)
     mode = o.study.spec.search.mode
     settled = " (" + ", ".join(f"{v} {k}" for k, v in o.settled.items() if v) + ")" if o.settled else ""
-    out_console.print(f"[bold]{esc(o.study.name)}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
+    out_console.print(f"[bold]{esc(_name(o.study.name))}[/] ({mode} mode): {len(o.study.trials)} trial(s), {n_frames} frames, "
                       f"{len(o.study.marker_names)} markers; {len(r.scores)} structures{settled} "
                       f"in {r.elapsed_s:.2f} s")
     for line in api.orientation_lines(o.study):
-        out_console.print(line, markup=False, highlight=False)
+        out_console.print(_line(line), markup=False, highlight=False)
     table = Table(title="best structure per joint count", title_justify="left")
     for col in ("n_joints", "joints", "rms_mm", "max_mm"):
         table.add_column(col, justify="right" if col != "joints" else "left")
     for n, s in sorted(r.best.items()):
         mark = " *" if s.structure == r.chosen.structure else ""
-        table.add_row(str(n), esc(s.label) + mark, f"{s.fit.rms_m * 1000:.3f}", f"{s.fit.max_m * 1000:.2f}")
+        table.add_row(str(n), esc(_name(s.label)) + mark, f"{s.fit.rms_m * 1000:.3f}", f"{s.fit.max_m * 1000:.2f}")
     out_console.print(table)
-    links = ", ".join(f"{esc(link.start)}-{esc(link.end)} {link.length_m * 1000:.0f} mm" for link in d.links)
-    out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{esc(d.label)}[/], RMS {d.rms_m * 1000:.3f} mm; "
+    links = ", ".join(f"{esc(_name(link.start))}-{esc(_name(link.end))} {link.length_m * 1000:.0f} mm" for link in d.links)
+    out_console.print(f"design: {len(d.joints)} joint(s) at [bold]{esc(_name(d.label))}[/], RMS {d.rms_m * 1000:.3f} mm; "
                       f"links {links}")
     if o.optimality:
         out_console.print(f"optimality: {o.optimality}", markup=False, highlight=False)
     if o.sizing is not None:
         _print_sizing(o.sizing)
-    out_console.print(f"wrote {len(o.written)} files to {o.out}/", markup=False)
+    out_console.print(f"wrote {len(o.written)} files to {_name(o.out)}/", markup=False)
     if o.timings_s:
         parts = ", ".join(f"{k} {v:.2f} s" for k, v in o.timings_s.items())
         out_console.print(f"time: {parts}", markup=False, highlight=False)
@@ -249,7 +344,7 @@ def _print_sizing(sizing) -> None:
     for col in ("joint", "cylinder", "lever_mm", "stroke_mm", "needs_met"):
         table.add_column(col)
     for s in sizing.joints:
-        table.add_row(esc(f"{s.joint} ({s.site})"), esc(s.cylinder.part), f"{s.lever.lever_arm_mm:g}",
+        table.add_row(esc(_name(f"{s.joint} ({s.site})")), esc(_name(s.cylinder.part)), f"{s.lever.lever_arm_mm:g}",
                       f"{s.stroke_needed_m * 1000:.1f} of {s.cylinder.stroke_mm:g}", "yes" if s.ok else "NO")
     out_console.print(table)
     for text in sizing.shortfalls:
@@ -261,7 +356,7 @@ def _print_axis_sizing(sizing: SpatialSizing) -> None:
     for col in ("joint", "axis", "mechanism", "part", "torque_n_m", "needs_met"):
         table.add_column(col)
     for s in sizing.axes:
-        table.add_row(esc(f"{s.joint} ({s.site})"), s.axis, s.mechanism, esc(s.part or "-"),
+        table.add_row(esc(_name(f"{s.joint} ({s.site})")), s.axis, s.mechanism, esc(_name(s.part or "-")),
                       f"{s.torque_needed_n_m:.2f} of {s.torque_available_n_m:.2f}", "yes" if s.needs_met else "NO")
     out_console.print(table)
     for text in sizing.shortfalls:
@@ -283,7 +378,7 @@ def export(
     _setup_logging(False)
     o = api.export(kind, design, out, force, catalog, allow_shortfall)
     _print_sizing(o.sizing)
-    out_console.print(f"wrote {len(o.written)} outputs to {o.out}/: {', '.join(p.name for p in o.written)}",
+    out_console.print(f"wrote {len(o.written)} outputs to {_name(o.out)}/: {', '.join(p.name for p in o.written)}",
                       markup=False)
 
 
@@ -302,10 +397,13 @@ def inspect(
     _setup_logging(False)
     infos = api.inspect(list(files), markers, up, forward, units=units)
     if as_json:
-        out_console.print_json(json.dumps(infos))
+        text = json.dumps(infos, ensure_ascii=False)
+        # JSON escapes C0 controls but not DEL, C1 controls, bidi overrides or
+        # lone surrogates: a file carrying them is printed in ASCII instead.
+        out_console.print_json(text, ensure_ascii=not text.isprintable())
         return
     for info in infos:
-        out_console.print(f"[bold]{esc(info['source'])}[/]: {info['format']}, {info['n_frames']} frames at "
+        out_console.print(f"[bold]{esc(_name(info['source']))}[/]: {info['format']}, {info['n_frames']} frames at "
                           f"{info['rate_hz']:g} Hz ({info['duration_s']:.2f} s), units {info['file_units']}, "
                           f"up {info['up_axis'] or 'not stated'}, {info['n_markers']} markers, "
                           f"{info['missing_fraction'] * 100:.1f}% missing")
@@ -313,7 +411,7 @@ def inspect(
         for col in ("marker", "missing_%", "longest_gap_s"):
             table.add_column(col)
         for lab, m in info["markers"].items():
-            table.add_row(esc(lab), f"{m['missing_fraction'] * 100:.1f}", f"{m['longest_gap_s']:.3f}")
+            table.add_row(esc(_name(lab)), f"{m['missing_fraction'] * 100:.1f}", f"{m['longest_gap_s']:.3f}")
         out_console.print(table)
         if "planarity" in info:
             verdict = "planar" if info["planar"] else "NOT planar"
@@ -326,7 +424,7 @@ def inspect(
                               f"{info['base']['bottom_travel_mm']:.0f} mm); {verdict} relative to the base; "
                               f"spine length {info['spine_length_mm']:.0f} mm", markup=False)
             for row in info["planarity"]:
-                out_console.print(f"  {row['marker']}: out-of-plane RMS {row['out_of_plane_rms_mm']:.1f} mm, "
+                out_console.print(f"  {_name(row['marker'])}: out-of-plane RMS {row['out_of_plane_rms_mm']:.1f} mm, "
                                   f"in-plane range {row['in_plane_range_mm']:.0f} mm", markup=False)
 
 
@@ -391,7 +489,7 @@ def sweep(
         _warn(text)
     for row in o.table[o.table.status != "ok"].head(5).itertuples():
         _warn(f"case {row.case}: {row.status}: {row.reason}")
-    out_console.print(f"wrote {', '.join(p.name for p in o.written)} and cases/ to {o.written[0].parent}/",
+    out_console.print(f"wrote {', '.join(p.name for p in o.written)} and cases/ to {_name(o.written[0].parent)}/",
                       markup=False)
 
 
@@ -407,7 +505,7 @@ def animate(
     """Line animations of measured vs robot motion (Fig. 9) and stroboscopes (Fig. 12)."""
     _setup_logging(False)
     written = api.write_animations(design, out, list(trial or []), fps, force, mp4)
-    out_console.print(f"wrote {len(written)} files to {written[0].parent}/", markup=False)
+    out_console.print(f"wrote {len(written)} files to {_name(written[0].parent)}/", markup=False)
 
 
 @app.command()
@@ -427,7 +525,7 @@ def study(
     written = api.prepare_study(design, out, seed, raters, list(trial or []), fps, force)
     n = len(list((written[0]).glob("*.gif")))
     out_console.print(f"wrote {n} stimuli, the rating sheet and its key (keep key.csv from the raters) "
-                      f"to {written[0].parent}/", markup=False)
+                      f"to {_name(written[0].parent)}/", markup=False)
 
 
 @app.command()
@@ -448,9 +546,9 @@ def ratings(
     for col in ("scale", "n_blocks", "chi2", "p", "kendall_w"):
         table.add_column(col)
     for row in analysis.friedman.itertuples():
-        table.add_row(esc(str(row.scale)), str(row.n_blocks), f"{row.chi2:.2f}", f"{row.p:.3g}", f"{row.kendall_w:.2f}")
+        table.add_row(esc(_name(row.scale)), str(row.n_blocks), f"{row.chi2:.2f}", f"{row.p:.3g}", f"{row.kendall_w:.2f}")
     out_console.print(table)
-    out_console.print(f"wrote {len(written)} files to {written[0].parent}/", markup=False)
+    out_console.print(f"wrote {len(written)} files to {_name(written[0].parent)}/", markup=False)
 
 
 @app.command()
@@ -461,13 +559,35 @@ def version() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: one line and exit code 2 for every input error; one line
-    and 130 (Ctrl-C) or 143 (SIGTERM) when stopped."""
+    and 130 (Ctrl-C) or 143 (SIGTERM) when stopped. What is printed cannot
+    change the exit code: see :class:`_Tolerant`."""
+    _stdout.failure = _stderr.failure = None
+    _fill_closed_descriptors()
     try:
         with interrupt.handlers():
-            return _run(argv)
+            code = _run(argv)
     except interrupt.Interrupted as exc:
         err_console.print(exc.line(), highlight=False, markup=False, emoji=False, soft_wrap=True)
-        return exc.exit_code
+        code = exc.exit_code
+    _stdout.flush()
+    failure = _stdout.failure
+    if failure is not None and failure.errno != errno.EPIPE:  # a reader that went away asked for no more
+        _warn(f"could not print to standard output ({failure.strerror or failure})")
+    return code
+
+
+def _fill_closed_descriptors() -> None:
+    """Point a closed standard output or error (``>&-``) at the null device,
+    so that no file opened later takes its number and receives what a
+    library or a subprocess (ffmpeg) writes there."""
+    for fd in (1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_WRONLY)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
 
 
 def _run(argv: list[str] | None) -> int:
@@ -491,7 +611,7 @@ def _run(argv: list[str] | None) -> int:
 
 
 def _error(text: str) -> None:
-    err_console.print(f"spinedesign: error: {' '.join(text.split())}", highlight=False, markup=False, emoji=False,
+    err_console.print(f"spinedesign: error: {_line(' '.join(text.split()))}", highlight=False, markup=False, emoji=False,
                       soft_wrap=True)
 
 

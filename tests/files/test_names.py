@@ -148,10 +148,12 @@ def test_text_cells_keep_formulas_out_of_workbooks(tmp_path):
     book.active["A1"] = '=HYPERLINK("http://x","y")'
     book.active["A2"] = "+cmd"
     assert book.active["A1"].data_type == "f"
-    assert text_cells(book) == 1
+    assert text_cells(book) == 2  # the formula, and "+cmd" given Excel's quote prefix
     book.save(tmp_path / "b.xlsx")
-    cell = openpyxl.load_workbook(tmp_path / "b.xlsx").active["A1"]
-    assert cell.data_type == "s" and cell.value == '=HYPERLINK("http://x","y")'
+    sheet = openpyxl.load_workbook(tmp_path / "b.xlsx").active
+    cell = sheet["A1"]
+    assert cell.data_type == "s" and cell.value == '=HYPERLINK("http://x","y")' and cell.quotePrefix
+    assert sheet["A2"].value == "+cmd" and sheet["A2"].quotePrefix
 
 
 def test_plot_text_keeps_dollars_literal():
@@ -180,17 +182,17 @@ def _toml_str(s: str) -> str:
 
 _PIECES = ["..", "../", "/", "\\", "=HYPERLINK(\"http://x\",\"y\")", "+cmd", "-1", "@x", "<script>", "</b>",
            "|", "*", "_", "`", "#", "[a](b)", "&amp;", "$x^$", "CON", "nul", ".", " ", "前屈", "後屈", "腰椎",
-           "é", "e\u0301", "\u202e", "\U0001F600", "T10", "a", "Z", "7"]
-_CONTROL = "\x00\x01\x07\x1b\x7f\t\n"
+           "é", "e\u0301", "\u200f", "\U0001F600", "T10", "a", "Z", "7"]
+#: Refused in any name since issue 21 (tests/commands/test_text_safety.py): bidi overrides.
+_BIDI = "\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069"
 
 
-def _name(control: bool) -> st.SearchStrategy[str]:
-    """Names from hostile pieces, random text, control characters, very long ones."""
-    alphabet = st.characters(exclude_categories=("Cs",) if control else ("Cs", "Cc", "Zl", "Zp"),
-                             exclude_characters='"' if not control else None)
+def _name() -> st.SearchStrategy[str]:
+    """Names from hostile pieces, random text, very long ones; none with a
+    control character, line break, bidi override or lone surrogate (refused
+    when the study loads, see tests/commands/test_text_safety.py)."""
+    alphabet = st.characters(exclude_categories=("Cs", "Cc", "Zl", "Zp"), exclude_characters='"' + _BIDI)
     piece = st.sampled_from(_PIECES) | st.text(alphabet, min_size=1, max_size=3)
-    if control:
-        piece = piece | st.sampled_from(list(_CONTROL))
     short = st.lists(piece, min_size=1, max_size=5).map("".join)
     return short | st.text(alphabet, min_size=120, max_size=200)
 
@@ -203,10 +205,10 @@ def _marker_label(text: str) -> str:
     return text.strip() or "m"
 
 
-_trial_names = st.lists(_name(control=True), min_size=4, max_size=4, unique_by=lambda n: file_key(file_stem(n)))
-_marker_names = st.lists(_name(control=False).map(_marker_label), min_size=N_MARKERS, max_size=N_MARKERS,
+_trial_names = st.lists(_name(), min_size=4, max_size=4, unique_by=lambda n: file_key(file_stem(n)))
+_marker_names = st.lists(_name().map(_marker_label), min_size=N_MARKERS, max_size=N_MARKERS,
                          unique_by=model_name)
-_study_names = _name(control=False).filter(lambda n: n.strip() != "")
+_study_names = _name().filter(lambda n: n.strip() != "")
 
 
 def _write_study(folder: Path, study: str, trials: list[str], markers: list[str], subject: str = "S1") -> Path:
@@ -256,10 +258,10 @@ def _files(folder: Path) -> set[Path]:
 
 
 @settings(max_examples=3, deadline=None, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@example(study="../../x", trials=["../../../x", "前屈1", '=HYPERLINK("http://x","y")', "<script>|*`\x07"],
+@example(study="../../x", trials=["../../../x", "前屈1", '=HYPERLINK("http://x","y")', "<script>|*`"],
          markers=['=HYPERLINK(1)', "腰椎4", "胸椎4", "<b>x</b>", "T 10", "+cmd"], subject="S/1|<i>")
 @given(study=_study_names, trials=_trial_names, markers=_marker_names,
-       subject=_name(control=False).map(_marker_label))
+       subject=_name().map(_marker_label))
 @pytest.mark.slow
 def test_every_writer_takes_any_names(tmp_path, capsys, study, trials, markers, subject):
     work = tmp_path / f"case{next(_counter)}"

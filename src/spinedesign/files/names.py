@@ -17,6 +17,10 @@ writers may take the clean names as unique.
   component paths give ``.`` and ``..`` a meaning.
 * :func:`markdown_text` -- a name as literal Markdown text (tables included).
 * :func:`text_cells` -- an openpyxl workbook's formula-looking cells back to text.
+* :func:`csv_text` / :func:`csv_frame` -- a CSV cell (a table) that no
+  spreadsheet runs as a formula; :func:`csv_value` undoes it on reading.
+* :func:`unshowable` -- why a name cannot be shown on a terminal or in a
+  file (a control character, a bidirectional override, a lone surrogate).
 
 ASCII names made of letters, digits, ``-``, ``_`` and ``.`` (``T10``,
 ``SACR``, ``S1_bow``) map to themselves everywhere.
@@ -28,9 +32,12 @@ import hashlib
 import re
 import unicodedata
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from spinedesign.errors import MarkerError, ProblemError
+
+if TYPE_CHECKING:  # pandas is imported by the writers that pass frames
+    import pandas as pd
 
 #: A clean name is cut to at most this many UTF-8 bytes (about 100 ASCII
 #: characters, 33 CJK ones), a hash of the whole name at its end, so that it
@@ -168,6 +175,42 @@ def check_study_names(trials: Iterable[str], markers: Iterable[str], where: str 
 
 
 # --------------------------------------------------------------------------- #
+# Names that cannot be shown
+# --------------------------------------------------------------------------- #
+#: Bidirectional embeddings, overrides and isolates: they reorder the text
+#: shown after them on a terminal or in an editor ("Trojan Source").
+_BIDI = frozenset("\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def _fault(ch: str) -> str | None:
+    """What is wrong with one character of a name, or None."""
+    category = unicodedata.category(ch)
+    if category == "Cc":
+        return "a control character"
+    if category in ("Zl", "Zp"):
+        return "a line break"
+    if ch in _BIDI:
+        return "a bidirectional override"
+    if category == "Cs":
+        return "a lone surrogate"  # what Python makes of a file name's bytes that are not UTF-8
+    return None
+
+
+def unshowable(name: str, what: str) -> str | None:
+    """Why ``name`` (a marker, trial, subject or study name, called ``what``)
+    is refused, or None: a control character (ESC sequences would drive the
+    terminal, a NUL ends a C string), a line break, a bidirectional override
+    or a lone surrogate can be neither printed nor written to every file.
+    The text names the thing and the character, the name shown escaped:
+    ``marker 'T\\x1b[2J10' has a control character (U+001B)``."""
+    for ch in str(name):
+        fault = _fault(ch)
+        if fault is not None:
+            return f"{what} {_show(str(name))} has {fault} (U+{ord(ch):04X})"
+    return None
+
+
+# --------------------------------------------------------------------------- #
 # Markdown and spreadsheets
 # --------------------------------------------------------------------------- #
 _MD_BACKSLASHED = set("\\`*[]|~")
@@ -213,12 +256,14 @@ def markdown_code(s: str) -> str:
 
 
 def text_cells(book: Any) -> int:
-    """Store every cell of an openpyxl workbook that openpyxl took for a
-    formula (a string starting with ``=``) as the text it is; returns how many.
+    """Keep every formula-looking text cell of an openpyxl workbook text;
+    returns how many cells were changed.
 
-    Strings are otherwise kept as text in .xlsx (a leading ``+``, ``-`` or
-    ``@`` is only evaluated when a CSV is imported), so ``=HYPERLINK(...)``
-    in a marker name never becomes a live formula.
+    A string starting with ``=`` (which openpyxl takes for a formula) is
+    stored as the text it is. Other strings are text in .xlsx anyway, but a
+    cell that :func:`csv_text` would guard also gets Excel's quote prefix
+    (the hidden ``'``), so that editing it does not turn it into a formula
+    either; its value stays exactly the name.
     """
     changed = 0
     for sheet in book.worksheets:
@@ -226,8 +271,58 @@ def text_cells(book: Any) -> int:
             for cell in row:
                 if cell.data_type == "f":
                     cell.data_type = "s"
+                if cell.data_type == "s" and isinstance(cell.value, str) and _FORMULA.match(cell.value):
+                    cell.quotePrefix = True
                     changed += 1
     return changed
+
+
+#: A text cell that a spreadsheet would run as a formula when it opens a CSV
+#: (OWASP, "CSV Injection"): starting with = + - @ tab or carriage return,
+#: after any apostrophes (so that csv_value can tell a guard from a name's own ').
+_FORMULA = re.compile(r"'*[=+\-@\t\r]")
+
+
+def csv_text(value: object) -> object:
+    """A CSV cell that no spreadsheet runs as a formula: a string that starts
+    like one (see :data:`_FORMULA`) gets a leading apostrophe, the usual text
+    marker of spreadsheets; anything else (numbers such as -3.5 included) is
+    returned as it is. :func:`csv_value` undoes it."""
+    if isinstance(value, str) and _FORMULA.match(value):
+        return "'" + value
+    return value
+
+
+def csv_value(cell: str) -> str:
+    """A cell read back from a CSV that :func:`csv_text` wrote: the guarding
+    apostrophe removed; every other cell as it is."""
+    return cell[1:] if cell.startswith("'") and _FORMULA.match(cell, 1) else cell
+
+
+def csv_frame(frame: "pd.DataFrame") -> "pd.DataFrame":
+    """``frame`` with :func:`csv_text` applied to its column names and text
+    cells, for ``to_csv``. Only columns holding such a cell are replaced
+    (as object columns, every other value untouched), so a table without one
+    is the very frame given and writes the same bytes as before."""
+    guarded = {}
+    for k in range(frame.shape[1]):
+        values = frame.iloc[:, k]
+        if values.dtype.kind == "O" and any(isinstance(v, str) and _FORMULA.match(v) for v in values):
+            guarded[k] = [csv_text(v) for v in values]  # numbers, booleans, dates: never a formula
+    columns = [csv_text(c) for c in frame.columns]
+    if not guarded and columns == list(frame.columns):
+        return frame
+    out = frame.copy()
+    for k, cells in guarded.items():
+        out.isetitem(k, _object_series(cells, out.index))
+    out.columns = columns
+    return out
+
+
+def _object_series(cells: list, index: Any) -> Any:
+    """An object Series of ``cells``: no dtype inferred, so each value is written as before."""
+    import pandas as pd
+    return pd.Series(cells, index=index, dtype=object)
 
 
 def plot_text(s: str) -> str:

@@ -76,7 +76,7 @@ from spinedesign.files.atomic import atomic_write_bytes, atomic_write_text
 from spinedesign.files.transaction import OutputSet
 from spinedesign.errors import DataError, one_line
 from spinedesign.files.reading import check_regular_file, excerpt, read_bounded
-from spinedesign.files.names import markdown_text
+from spinedesign.files.names import csv_frame, csv_text, csv_value, markdown_text
 
 __all__ = [
     "ANALYSIS_FILES",
@@ -173,13 +173,13 @@ def _check_names(names: Sequence[str], what: str) -> list[str]:
 def _csv_text(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows(rows)
+    writer.writerow([csv_text(c) for c in header])
+    writer.writerows([csv_text(c) for c in row] for row in rows)
     return buf.getvalue()
 
 
 def _frame_csv(frame: pd.DataFrame) -> str:
-    return frame.to_csv(index=False, float_format="%.6g", lineterminator="\n")
+    return csv_frame(frame).to_csv(index=False, float_format="%.6g", lineterminator="\n")
 
 
 # --------------------------------------------------------------------------
@@ -346,7 +346,7 @@ def _read_csv_rows(path: Path, what: str) -> tuple[list[str], list[tuple[int, li
     previous = 0
     try:
         for record in reader:
-            records.append((previous + 1, [c.strip() for c in record]))
+            records.append((previous + 1, [csv_value(c.strip()) for c in record]))  # as csv_text wrote it
             previous = reader.line_num
     except csv.Error as exc:
         raise DataError(one_line(f"{path} line {reader.line_num}: malformed CSV ({exc})")) from None

@@ -25,7 +25,7 @@ from spinedesign.impression import ratings
 from spinedesign.files.transaction import OutputSet
 from spinedesign.errors import DataError, ProblemError
 from spinedesign.files.digest import file_sha256
-from spinedesign.files.names import file_stem
+from spinedesign.files.names import csv_frame, file_stem
 from spinedesign.modes import of as mode_of
 from spinedesign.modes.base import parse_joints
 from spinedesign.study.problem import problem_from_dict
@@ -164,6 +164,8 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
     out = Path(out) if out is not None else Path(design_path).parent / "study"
     if not 1 <= raters <= MAX_RATERS:
         raise ProblemError(f"study.raters {raters}: expected 1 to {MAX_RATERS} raters", settings=("study.raters",))
+    if seed < 0:  # numpy's generators take seeds from 0 up, of any size
+        raise ProblemError(f"study.seed {seed}: expected a whole number from 0 up", settings=("study.seed",))
     with OutputSet(out, STUDY_FILES, force, replace_set=True) as outputs:
         study = load_measured(robot)
         chosen = _stimulus_trials(study, trials)
@@ -185,8 +187,8 @@ def prepare_study(design_path: Path, out: Path | None = None, seed: int = 0, rat
         ratings.write_key(scratch / "key.csv", plan)
         (scratch / "instructions.txt").write_text(ratings.sheet_instructions() + "\n")
         import pandas as pd
-        pd.DataFrame([{"model": m.model, "structure": m.structure, "rms_mm": m.rms_mm} for m in models]).to_csv(
-            scratch / "models.csv", index=False)
+        shown = pd.DataFrame([{"model": m.model, "structure": m.structure, "rms_mm": m.rms_mm} for m in models])
+        csv_frame(shown).to_csv(scratch / "models.csv", index=False)
         (scratch / "plan.json").write_text(json.dumps({
             "seed": seed, "raters": raters, "fps": fps, "trials": chosen, "models": [m.model for m in models],
             "design": str(Path(design_path).resolve()), "n_stimuli": len(plan),

@@ -33,7 +33,7 @@ import pandas as pd
 
 from spinedesign.files.transaction import OutputSet
 from spinedesign.robot.sizing import Sizing, bom_lines, bom_summary, cut_lengths_m, joint_table
-from spinedesign.files.names import file_stem, model_name, text_cells
+from spinedesign.files.names import csv_frame, file_stem, model_name, text_cells
 from spinedesign.robot.description import Robot
 from spinedesign.outputs.sheet import PLOT_FILES, build_spec, cut_table
 
@@ -352,12 +352,12 @@ def _render(kind: str, robot: Robot, sizing: Sizing, scratch: Path) -> None:
             (scratch / name).write_bytes(png)
     elif kind == "bom":
         lines = bom_lines(robot, sizing)
-        lines.to_csv(scratch / "bom.csv", index=False)
+        csv_frame(lines).to_csv(scratch / "bom.csv", index=False)
         sheets = {"bom": lines, "summary": bom_summary(lines), "joints": joint_table(robot, sizing),
                   "links": cut_table(robot, sizing), "mass_model": mass_table(robot, sizing)}
         _write_xlsx(scratch / "bom.xlsx", sheets)
     elif kind == "links":
-        cut_table(robot, sizing).to_csv(scratch / "links.csv", index=False)
+        csv_frame(cut_table(robot, sizing)).to_csv(scratch / "links.csv", index=False)
     elif kind == "urdf":
         (scratch / "robot.urdf").write_bytes(urdf_bytes(robot, sizing))
     elif kind == "mjcf":
@@ -369,7 +369,7 @@ def _render(kind: str, robot: Robot, sizing: Sizing, scratch: Path) -> None:
         folder.mkdir()
         names = [trajectory_file_name(m.trial) for m in robot.motions]
         for k, name in enumerate(names):
-            trajectory_table(robot, sizing, k).to_csv(folder / name, index=False)
+            csv_frame(trajectory_table(robot, sizing, k)).to_csv(folder / name, index=False)
     else:  # pragma: no cover - kinds are checked by the caller
         raise ValueError(kind)
 

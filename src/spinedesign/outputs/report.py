@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from spinedesign.dimension.spine import SpineDesign
-from spinedesign.files.names import plot_text
+from spinedesign.files.names import csv_frame, plot_text
 from spinedesign.kinematics.chain import forward, joint_positions
 from spinedesign.kinematics.spatial import forward as forward3, joint_positions as joint_positions3
 from spinedesign.modes import for_problem
@@ -121,7 +121,7 @@ def render_outputs(folder: Path, study: Study, result: ModeResult, design: Spine
     """Render the fit's outputs (:data:`OUTPUT_FILES`) into ``folder``
     (``record``: the design.json content, if made already)."""
     mode = for_problem(study.spec)
-    mode.structures_table(result).to_csv(folder / "structures.csv", index=False, float_format="%.6g")
+    csv_frame(mode.structures_table(result)).to_csv(folder / "structures.csv", index=False, float_format="%.6g")
     record = record if record is not None else design_record(study, result, design)
     (folder / "design.json").write_text(json.dumps(record, indent=2) + "\n")
     error_figure(mode.error_plot(result)).savefig(folder / mode.error_plot_file)

@@ -33,7 +33,7 @@ from matplotlib.figure import Figure
 
 from spinedesign import __version__
 from spinedesign.dimension.spine import link_kind
-from spinedesign.files.names import markdown_code, markdown_text, plot_text
+from spinedesign.files.names import csv_frame, markdown_code, markdown_text, plot_text
 from spinedesign.files.transaction import OutputSet
 from spinedesign.kinematics.spatial import AXES
 from spinedesign.outputs.exports import EXPORT_FILES, _write_xlsx, export_names, trajectory_file_name
@@ -397,11 +397,11 @@ def _render(kind: str, robot: SpatialRobot, sizing: SpatialSizing, catalog: Cata
             (folder / name).write_bytes(png)
     elif kind == "bom":
         lines = bom_lines(robot.chain, sizing, hw, catalog)
-        lines.to_csv(folder / "bom.csv", index=False)
+        csv_frame(lines).to_csv(folder / "bom.csv", index=False)
         _write_xlsx(folder / "bom.xlsx", {"bom": lines, "summary": bom_summary(lines), "axes": axis_table(sizing),
                                           "links": cut_table(robot, hw), "masses": mass_table(sizing)})
     elif kind == "links":
-        link_table(robot).to_csv(folder / "links.csv", index=False)
+        csv_frame(link_table(robot)).to_csv(folder / "links.csv", index=False)
     elif kind in ("urdf", "mjcf", "osim"):
         write = {"urdf": urdf_bytes, "mjcf": mjcf_bytes, "osim": osim_bytes}[kind]
         (folder / EXPORT_FILES[kind][0]).write_bytes(write(spatial_model(robot, sizing, catalog)))
@@ -410,7 +410,8 @@ def _render(kind: str, robot: SpatialRobot, sizing: SpatialSizing, catalog: Cata
         out = folder / "trajectories"
         out.mkdir()
         for m in robot.motions:
-            trajectory_table(model, m.q, m.rate_hz).to_csv(out / trajectory_file_name(m.trial), index=False)
+            csv_frame(trajectory_table(model, m.q, m.rate_hz)).to_csv(out / trajectory_file_name(m.trial),
+                                                                  index=False)
     else:  # pragma: no cover - _kinds refuses it first
         raise ValueError(kind)
 

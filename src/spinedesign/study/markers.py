@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spinedesign.errors import MarkerError
+from spinedesign.files.names import unshowable
 from spinedesign.files.reading import EXCERPT_CHARS, excerpt
 from spinedesign.recordings.trial import Trial
 
@@ -61,6 +62,7 @@ def parse_markers(spec: str | list[str] | tuple[str, ...],
             if len(set(labels)) != len(labels):
                 raise MarkerError(f"{option}: {item!r} lists a marker twice", settings=(option,))
         name = name or (labels[0] if len(labels) == 1 else f"mean({','.join(labels)})")
+        _check_showable(name, labels, option)
         points.append(SpinePoint(name, labels))
     if len(points) < min_points:
         raise MarkerError(f"{option}: need at least {min_points} spine markers, bottom to top (got {len(points)})",
@@ -75,6 +77,17 @@ def parse_markers(spec: str | list[str] | tuple[str, ...],
     if dup is not None:
         raise MarkerError(f"{option}: recorded marker {dup!r} is used by two spine points", settings=(option,))
     return tuple(points)
+
+
+def _check_showable(name: str, labels: tuple[str, ...], option: str) -> None:
+    """Refuse a point whose name or a recorded label it selects cannot be
+    printed or written (a control character, a bidi override: see
+    :func:`.names.unshowable`), before any file is read or searched. A
+    recording's other labels may hold anything: they are never used."""
+    for text, what in ((name, "marker"), *((lab, "recorded marker") for lab in labels)):
+        fault = unshowable(text, what)
+        if fault is not None:
+            raise MarkerError(f"{option}: {fault}", settings=(option,))
 
 
 def _split(spec: str) -> list[str]:

@@ -12,15 +12,16 @@ from __future__ import annotations
 import logging
 import re
 import sys
-import unicodedata
 from pathlib import Path
 from collections.abc import Mapping
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from spinedesign.errors import ProblemError
 from spinedesign.recordings.readers import RATE_RANGE_HZ, check_units
+from spinedesign.files.names import unshowable
 from spinedesign.files.reading import read_bounded
 
 if sys.version_info >= (3, 11):
@@ -68,6 +69,20 @@ class TrialSpec(_Strict):
         check_units(v)
         return v
 
+    @field_validator("subject", "motion", "name")
+    @classmethod
+    def _showable(cls, v: str | None, info: ValidationInfo) -> str | None:
+        """Names printed in summaries and written into files: see :func:`.names.unshowable`."""
+        what = "trial name" if info.field_name == "name" else str(info.field_name)
+        return v if v is None else _showable_name(v, what)
+
+    @model_validator(mode="after")
+    def _showable_stem(self) -> "TrialSpec":
+        """A trial without a name is named after its file: that name too must be showable."""
+        if self.name is None:
+            _showable_name(Path(self.file).stem, "trial name (the file's name; give the trial a name)")
+        return self
+
 
 class PlaneSpec(_Strict):
     """How each trial is projected: up and forward ("auto" or a lab axis),
@@ -95,8 +110,12 @@ class ReferenceSpec(_Strict):
         return self
 
 
+#: The most joints a spine may have (problem files, design.json).
+MAX_JOINTS = 24
+
+
 class ConstraintSpec(_Strict):
-    max_joints: int = Field(default=4, ge=1, le=24)
+    max_joints: int = Field(default=4, ge=1, le=MAX_JOINTS)
     min_link_mm: float = Field(default=100.0, ge=0, le=1000)
     joint_range_deg: tuple[float, float] = (-3.0, 17.0)
     max_depth_mm: float = Field(default=80.0, ge=0, le=MAX_DEPTH_MM)
@@ -207,9 +226,7 @@ class ProblemSpec(_Strict):
         output folder is its :func:`.names.file_stem`): one line, not blank."""
         if not v.strip():
             raise ValueError("the study needs a name that is not blank")
-        if any(unicodedata.category(ch) == "Cc" for ch in v):
-            raise ValueError(f"{v!r} contains a control character; give the study a one-line name")
-        return v
+        return _showable_name(v, "study name")
 
     def record(self) -> dict:
         """The problem as design.json records it: every key, except the 3D
@@ -228,6 +245,14 @@ class ProblemSpec(_Strict):
     def resolve(self, path: str) -> Path:
         p = Path(path).expanduser()
         return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+def _showable_name(name: str, what: str) -> str:
+    """``name`` if it can be printed and written (:func:`.names.unshowable`), else ValueError."""
+    fault = unshowable(name, what)
+    if fault is not None:
+        raise ValueError(fault)
+    return name
 
 
 #: The keys 3D spines added: (section or None, key).
