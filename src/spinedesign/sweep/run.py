@@ -4,7 +4,10 @@ in parallel, resumable.
 A sweep is a base problem and axes: dotted problem keys (such as
 ``constraints.min_link_mm``) with the values to try, plus ``subject`` to run
 every subject alone. Every combination is a *case*; its id is the hash of its
-whole problem, so the same case always has the same id.
+whole problem and of the bytes of every file it reads (recordings, static
+reference, parts catalogue), so the same case has the same id only while its
+inputs are the same: a sweep resumed after a recording or the catalogue
+changed computes its cases again.
 
 Shared work. Cases that differ only in settings applied after the fit share
 one search, a *unit*: the joint count searched (each count is searched on its
@@ -17,9 +20,11 @@ process the loaded study is reused by every unit that reads the same data.
 Running. Units go to a local process pool (default: one worker per core) or
 to a Dask distributed cluster. Each finished case is stored at once, atomically,
 as ``cases/<id>.json``; a sweep started again skips every stored case, so a
-killed sweep loses nothing it had finished. A case that fails (infeasible
-constraints, a solver failure) is stored with its reason and does not stop
-the others. The table is built from the stored cases in plan order, so it is
+killed sweep loses nothing it had finished. A stored case is checked when it
+is read (:class:`_OkRecord`, :class:`_FailedRecord`); one that is not what a
+sweep writes (cut short, edited, forged) is computed again, with a warning.
+A case that fails (infeasible constraints, a solver failure) is stored with
+its reason and does not stop the others. The table is built from the stored cases in plan order, so it is
 the same whatever the executor and the number of workers.
 """
 
@@ -31,6 +36,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from collections.abc import Callable, Iterator
@@ -38,22 +44,27 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import product
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
 from spinedesign import __version__, interrupt, pipeline
 from spinedesign.errors import InfeasibleError, ProblemError, SolverError, SpineDesignError, one_line
 from spinedesign.files.atomic import atomic_write_text
+from spinedesign.files.digest import read_sha256
+from spinedesign.files.names import csv_frame
 from spinedesign.files.transaction import OutputSet
 from spinedesign.modes import of as mode_of
 from spinedesign.modes.base import ModeResult
 from spinedesign.robot.description import Robot
-from spinedesign.robot.sizing import Sizing, bom_lines, payload_kg
+from spinedesign.robot.sizing import Sizing, bom_lines, default_catalog_path, payload_kg
 from spinedesign.study.problem import ProblemSpec, parse_joint_range, problem_from_dict
 from spinedesign.study.study import Study, load_study
 from spinedesign.sweep import plots as sweep_plots
+
+log = logging.getLogger(__name__)
 
 # --------------------------------------------------------------------------- #
 # Axes and their values
@@ -168,12 +179,14 @@ def axes_from_table(table: dict[str, Any], where: str) -> list[Axis]:
 # --------------------------------------------------------------------------- #
 @dataclass(frozen=True)
 class Case:
-    """One combination: its index in the plan, id, swept values and problem."""
+    """One combination: its index in the plan, id, swept values, problem
+    and the digests of its input files (see :func:`input_digests`)."""
 
     index: int
     id: str
     params: dict
     raw: dict
+    inputs: dict = field(default_factory=dict, compare=False)
 
 
 @dataclass(frozen=True)
@@ -201,10 +214,33 @@ def _canonical(raw: dict) -> str:
     return json.dumps(raw, sort_keys=True, separators=(",", ":"))
 
 
+def input_digests(spec: ProblemSpec, memo: dict[str, str | None]) -> dict:
+    """The SHA-256 of every file whose bytes shape a case's result: each
+    trial's recording, the static reference (if any) and the parts catalogue
+    (the shipped one by default). ``memo`` (path -> digest) reads each file
+    once per sweep; an unreadable file is None (its case fails, and is
+    computed again once the file can be read)."""
+
+    def digest(path: Path) -> str | None:
+        key = str(path)
+        if key not in memo:
+            memo[key] = read_sha256(path)
+        return memo[key]
+
+    catalog = spec.resolve(spec.hardware.catalog) if spec.hardware.catalog else default_catalog_path()
+    files: dict[str, Any] = {"trials": [digest(spec.resolve(t.file)) for t in spec.trials],
+                             "catalog": digest(catalog)}
+    if spec.reference.static_file:
+        files["static"] = digest(spec.resolve(spec.reference.static_file))
+    return files
+
+
 def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
     """Every combination of the axes' values, in order, each a validated
-    problem (a bad value ends with one line naming the option or key). At
-    most :data:`MAX_CASES` combinations, counted before they are made."""
+    problem (a bad value ends with one line naming the option or key), with
+    an id hashing the problem and its input files' contents (see
+    :func:`input_digests`). At most :data:`MAX_CASES` combinations, counted
+    before they are made."""
     n_cases = math.prod(len(a.values) for a in axes)
     if n_cases > MAX_CASES:
         sizes = " x ".join(f"{len(a.values)} ({a.option or a.key})" for a in axes)
@@ -213,6 +249,7 @@ def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
     base_raw["sweep"] = {}
     subjects = list(dict.fromkeys(t.subject for t in base.trials))
     cases, seen = [], set()
+    memo: dict[str, str | None] = {}
     for combo in product(*[a.values for a in axes]):
         raw = copy.deepcopy(base_raw)
         params = {}
@@ -228,12 +265,13 @@ def plan_cases(base: ProblemSpec, axes: list[Axis]) -> list[Case]:
         shown = ", ".join(f"{k}={v}" for k, v in params.items())
         flags = {a.key: f"{a.option} {_typed(v)}" for a, v in zip(axes, combo) if a.option}
         spec = problem_from_dict(raw, where=f"sweep case ({shown})", flags=flags)
-        raw = spec.record()  # as design.json records it: a planar case keeps the id it had before 3D spines
-        case_id = hashlib.sha256(_canonical(raw).encode()).hexdigest()[:16]
+        raw = spec.record()  # as design.json records it
+        inputs = input_digests(spec, memo)
+        case_id = hashlib.sha256(_canonical({"problem": raw, "inputs": inputs}).encode()).hexdigest()[:16]
         if case_id in seen:
             continue
         seen.add(case_id)
-        cases.append(Case(len(cases), case_id, params, raw))
+        cases.append(Case(len(cases), case_id, params, raw, inputs))
     return cases
 
 
@@ -275,14 +313,18 @@ _DATA_KEYS = ("markers", "trials", "plane", "reference", "base_dir")
 
 
 @lru_cache(maxsize=8)
-def _loaded(data_json: str) -> Study:
+def _loaded(data_json: str, digests: str) -> Study:
     return load_study(problem_from_dict(json.loads(data_json)))
 
 
-def _study(spec: ProblemSpec):
-    """The study of ``spec``, its data read once per process for every unit that shares it."""
+def _study(spec: ProblemSpec, inputs: dict | None = None):
+    """The study of ``spec``, its data read once per process for every unit
+    that shares it and the same recordings' bytes (``inputs``: the digests
+    the sweep planned with; a recording changed between two sweeps in one
+    process is read again)."""
     raw = spec.model_dump(mode="json")
-    return _loaded(_canonical({k: raw[k] for k in _DATA_KEYS})).with_settings(spec)
+    digests = _canonical({k: v for k, v in (inputs or {}).items() if k != "catalog"})
+    return _loaded(_canonical({k: raw[k] for k in _DATA_KEYS}), digests).with_settings(spec)
 
 
 class _Collect(logging.Handler):
@@ -321,7 +363,7 @@ def _run_unit(payload: dict) -> list[dict]:
     t0 = time.perf_counter()
     cases, names = payload["cases"], payload.get("names", {})
     try:
-        study = _study(problem_from_dict(payload["raw"]))
+        study = _study(problem_from_dict(payload["raw"]), payload.get("inputs"))
         result = _search_unit(study)
     except (SpineDesignError, SolverError) as exc:
         return [_failure(c, exc, time.perf_counter() - t0, names=names) for c in cases]
@@ -399,7 +441,8 @@ def _row(record: dict, robot: Robot, sizing: Sizing) -> dict:
 # Executors
 # --------------------------------------------------------------------------- #
 def _payload(unit: Unit, todo: list[Case], names: dict[str, str]) -> dict:
-    return {"key": unit.key, "raw": unit.raw, "names": names,
+    # The unit's cases read the same data (their catalogues may differ; each is read by its case).
+    return {"key": unit.key, "raw": unit.raw, "names": names, "inputs": unit.cases[0].inputs,
             "cases": [{"id": c.id, "params": c.params, "raw": c.raw} for c in todo]}
 
 
@@ -525,14 +568,160 @@ class SweepOutcome:
     warnings: tuple[str, ...] = ()
 
 
-def _load_record(path: Path, case_id: str) -> dict | None:
-    if not path.is_file():  # missing, or not a regular file (a FIFO would block): computed again
-        return None
+# --------------------------------------------------------------------------- #
+# Stored case records
+# --------------------------------------------------------------------------- #
+#: Largest case record read (bytes); one is about 1 KiB.
+MAX_RECORD_BYTES = 4 * 1024 ** 2
+
+_NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+_Text = Annotated[str, Field(max_length=20_000)]
+_Name = Annotated[str, Field(max_length=2_000)]
+_Param = bool | int | float | str | None | Annotated[list[int | float], Field(max_length=24)]
+_AT = re.compile(r"(rms_mm|joints)_at_([1-9][0-9]?)")
+
+
+class _Stored(BaseModel):
+    model_config = ConfigDict(strict=True, extra="forbid")
+
+
+class _Row(_Stored):
+    """An ok case's results, as :func:`_row` makes them (lengths mm, masses kg, costs EUR)."""
+
+    model_config = ConfigDict(extra="allow")
+    joints: _Name
+    n_joints: int = Field(ge=1, le=24)
+    rms_mm: _NonNegative
+    max_mm: _NonNegative
+    buildable: bool
+    shortfall: _Text
+    active_constraints: _Text
+    link_lengths_mm: _Name
+    mass_kg: _NonNegative
+    payload_kg: _NonNegative
+    cost_eur: _NonNegative
+
+    @field_validator("link_lengths_mm")
+    @classmethod
+    def _lengths(cls, v: str) -> str:
+        try:
+            lengths = json.loads(v)
+        except (ValueError, RecursionError):
+            lengths = None
+        if not isinstance(lengths, list) or not all(
+                isinstance(x, (int, float)) and math.isfinite(x) and x >= 0 for x in lengths):
+            raise ValueError("is not a list of lengths")
+        return v
+
+    @model_validator(mode="after")
+    def _per_count(self) -> "_Row":
+        """The best result at each joint count: ``rms_mm_at_N`` (mm) and ``joints_at_N``."""
+        for key, value in (self.model_extra or {}).items():
+            match = _AT.fullmatch(key)
+            if match is None:
+                raise ValueError(f"{key} is not a result column")
+            if match[1] == "joints":
+                ok = isinstance(value, str) and len(value) <= 2_000
+            else:
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                if ok and value < 0:
+                    raise ValueError(f"{key} is negative")
+            if not ok:
+                raise ValueError(f"{key} is not a {'joint list' if match[1] == 'joints' else 'finite number'}")
+        return self
+
+
+class _Seconds(_Stored):
+    unit_search: _NonNegative
+    case: _NonNegative
+
+
+class _Record(_Stored):
+    id: Annotated[str, Field(pattern=r"^[0-9a-f]{16}$")]
+    params: Annotated[dict[str, _Param], Field(max_length=64)]
+    reason: _Text
+    version: _Name
+    seconds: _Seconds
+    warnings: Annotated[list[_Text], Field(max_length=1_000)]
+
+
+class _OkRecord(_Record):
+    """A case solved (see :func:`_finish_case`)."""
+
+    status: Literal["ok"]
+    row: _Row
+
+
+class _FailedRecord(_Record):
+    """A case that failed or was infeasible, with its reason (see :func:`_failure`)."""
+
+    status: Literal["infeasible", "failed"]
+    row: Annotated[dict[str, Any], Field(max_length=0)]
+
+
+_RECORD = TypeAdapter(Annotated[_OkRecord | _FailedRecord, Field(discriminator="status")])
+
+
+def _what_is_wrong(exc: ValidationError) -> str:
+    """The first problem of a stored record, in a few words."""
+    err = exc.errors(include_url=False)[0]
+    kind, msg = err["type"], err["msg"]
+    names = [str(p) for p in err["loc"] if isinstance(p, str) and p not in ("ok", "infeasible", "failed")]
+    field_ = names[-1] if names else ""
+    if kind == "json_invalid":
+        if "recursion limit" in msg:
+            return "nested too deeply"
+        if "unicode" in msg or "utf-8" in msg.lower():
+            return "not UTF-8 text"
+        return f"not JSON ({msg.removeprefix('Invalid JSON: ')})"
+    if kind in ("model_type", "model_attributes_type", "dict_type") and not field_:
+        return "not a JSON object"
+    if kind == "union_tag_not_found":
+        return "status is missing"
+    if kind == "union_tag_invalid":
+        return "status is not ok, infeasible or failed"
+    described = {"missing": "is missing", "greater_than_equal": "is negative", "finite_number": "is not finite",
+                 "extra_forbidden": "is not a record key", "too_long": "is too long",
+                 "string_pattern_mismatch": "is not a case id"}
+    if kind in described:
+        return f"{field_} {described[kind]}".strip()
+    if kind == "value_error":
+        text = msg.removeprefix("Value error, ")
+        return text if text.split(" ", 1)[0].startswith(("rms_mm_at_", "joints_at_")) or not field_ \
+            else f"{field_} {text}"
+    return f"{field_ or 'record'}: {msg[:1].lower()}{msg[1:]}"
+
+
+def _record_problem(path: Path, case_id: str) -> tuple[dict | None, str | None]:
+    """The stored record of ``case_id`` at ``path`` and None, or None and
+    what is wrong with it (None again when there is no record)."""
+    if not path.exists():
+        return None, None
+    if not path.is_file():  # a FIFO would block
+        return None, "not a regular file"
     try:
-        record = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    return record if record.get("id") == case_id else None
+        with open(path, "rb") as f:
+            data = f.read(MAX_RECORD_BYTES + 1)
+    except OSError as exc:
+        return None, f"unreadable: {exc.strerror or exc}"
+    if len(data) > MAX_RECORD_BYTES:
+        return None, f"larger than {MAX_RECORD_BYTES // 1024 ** 2} MiB"
+    try:
+        record = _RECORD.validate_json(data)
+    except ValidationError as exc:
+        return None, _what_is_wrong(exc)
+    if record.id != case_id:
+        return None, f"its id {record.id} is not its file's"
+    return json.loads(data), None  # as stored (the table of a resumed sweep is the same as of a whole one)
+
+
+def _load_record(path: Path, case_id: str) -> dict | None:
+    """The stored record of ``case_id`` at ``path``, or None to compute the
+    case (again): missing, or invalid, with one warning naming the file."""
+    record, problem = _record_problem(path, case_id)
+    if problem is not None:
+        log.warning("sweep: %s/%s: invalid record (%s); recomputed", path.parent.name, path.name, problem)
+    return record
 
 
 def run_sweep(cases: list[Case], out: Path, options: SweepOptions = SweepOptions(),
@@ -644,7 +833,7 @@ def render_sweep_outputs(folder: Path, cases: list[Case], table: pd.DataFrame, u
                          elapsed_s: float) -> None:
     """sweep.csv (and sweep.parquet with pyarrow), sweep.json and the plots, into ``folder``."""
 
-    (folder / "sweep.csv").write_text(table.to_csv(index=False), encoding="utf-8")
+    (folder / "sweep.csv").write_text(csv_frame(table).to_csv(index=False), encoding="utf-8")  # names as inert text
     try:
         import pyarrow  # noqa: F401
     except ImportError:
