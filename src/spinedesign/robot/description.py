@@ -13,6 +13,8 @@ zero at the rest posture.
 from __future__ import annotations
 
 import json
+import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -23,8 +25,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from spinedesign.kinematics.chain import Chain, Structure, forward, joint_positions
 from spinedesign.errors import DataError
 from spinedesign.files.reading import read_bounded
-from spinedesign.files.names import check_file_names, check_model_names
-from spinedesign.study.problem import HardwareSpec
+from spinedesign.files.names import check_file_names, check_model_names, unshowable
+from spinedesign.recordings.readers import RATE_RANGE_HZ
+from spinedesign.study.problem import MAX_JOINTS, HardwareSpec
 
 #: The design.json layout: written by :mod:`spinedesign.outputs.record`, the only one these readers understand.
 FORMAT_VERSION = 2
@@ -121,7 +124,9 @@ def speed_method(cutoff_hz: float) -> str:
 
 
 class _Loose(BaseModel):
-    model_config = ConfigDict(extra="ignore", frozen=True)
+    # A hand-edited NaN or Infinity would reach the plots, the filters and the
+    # sizing as silently wrong numbers: refused here, as in problem files.
+    model_config = ConfigDict(extra="ignore", frozen=True, allow_inf_nan=False)
 
 
 class _RobotBlock(_Loose):
@@ -134,7 +139,7 @@ class _MotionBlock(_Loose):
     trial: str
     subject: str
     motion: str | None = None
-    rate_hz: float = Field(gt=0)
+    rate_hz: float = Field(ge=RATE_RANGE_HZ[0], le=RATE_RANGE_HZ[1])
     n_frames: int = Field(ge=1)
     angles_deg: list[list[float]]
 
@@ -152,7 +157,7 @@ class _DesignFile(_Loose):
     study: str
     mode: str
     markers: list[str] = Field(min_length=2)
-    joints: list[str] = Field(min_length=1)
+    joints: list[str] = Field(min_length=1, max_length=MAX_JOINTS)
     rms_mm: float = Field(ge=0)
     link_lengths_mm: list[float]
     range_needed_deg: list[tuple[float, float]]
@@ -259,9 +264,40 @@ def read_design_json(path: str | Path) -> object:
     p = Path(path)
     data = read_bounded(p, "design file", MAX_DESIGN_BYTES)  # a regular file, never a FIFO
     try:
-        return json.loads(data.decode("utf-8"))
+        raw = json.loads(data.decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise DataError(f"{p}: not valid JSON ({exc})") from None
+    lone = _lone_surrogate(data)
+    if lone is not None:  # JSON may escape one; no file or terminal can take it
+        raise DataError(f"{p}: the text {lone} is half of a UTF-16 pair (a lone surrogate), no character")
+    return raw
+
+
+#: A UTF-16 surrogate escaped in JSON text, with the low half that may follow a high one.
+_SURROGATE = re.compile(rb"\\u[dD][89a-fA-F][0-9a-fA-F]{2}(\\u[dD][c-fC-F][0-9a-fA-F]{2})?")
+
+
+def _lone_surrogate(data: bytes) -> str | None:
+    """The first escape in JSON text ``data`` that leaves a lone surrogate
+    (a high half without its low half, or a low half alone), or None."""
+    for match in _SURROGATE.finditer(data):
+        high = match[0][3:4].lower() in b"89ab"
+        if not (high and match[1]):
+            return match[0][:6].decode("ascii")
+    return None
+
+
+def check_design_names(study: str, markers: Sequence[str], motions: Sequence, where: str) -> None:
+    """DataError if a hand edit put a name in design.json that could not be
+    shown: the study, a marker, or a motion's trial, subject or motion name
+    with a control character, a bidirectional override or a lone surrogate."""
+    named = [("study", study), *[("marker", m) for m in markers]]
+    for m in motions:
+        named += [("trial", m.trial), ("subject", m.subject)] + ([("motion", m.motion)] if m.motion else [])
+    for what, name in named:
+        fault = unshowable(name, what)
+        if fault is not None:
+            raise DataError(f"{where}: {fault}")
 
 
 def load_design(path: str | Path) -> Robot:
@@ -288,6 +324,7 @@ def design_from_dict(raw: dict, where: str = "design") -> Robot:
         err = exc.errors()[0]
         key = ".".join(str(x) for x in err["loc"]) or "(top level)"
         raise DataError(f"{where}: {key}: {err['msg']}") from None
+    check_design_names(d.study, d.markers, d.motion, where)
     robot = _build(d, raw, where)
     _check(robot, d, where)
     # a hand edit may bring back names the study would have refused

@@ -34,11 +34,11 @@ from spinedesign.errors import DataError
 from spinedesign.files.names import check_file_names, check_model_names
 from spinedesign.kinematics.chain import Structure
 from spinedesign.kinematics.spatial import AXES, SpatialChain, SpatialStructure, forward, joint_positions
-from spinedesign.robot.description import (_ANGLE_TOL_DEG, _LENGTH_TOL_MM, FORMAT_VERSION, read_design_json,
-                                           TrialMotion, _Loose, _MotionBlock, _ProblemBlock)
+from spinedesign.robot.description import (_ANGLE_TOL_DEG, _LENGTH_TOL_MM, FORMAT_VERSION, TrialMotion, _Loose,
+                                           _MotionBlock, _ProblemBlock, check_design_names, read_design_json)
 from spinedesign.robot.sizing import Catalog, load_catalog
 from spinedesign.robot.spatial_sizing import SpatialSizing, size_spatial
-from spinedesign.study.problem import HardwareSpec
+from spinedesign.study.problem import MAX_JOINTS, HardwareSpec
 
 #: The value of design.json's ``dimensions`` key that this reader reads.
 DIMENSIONS = 3
@@ -68,8 +68,8 @@ class _SpatialDesignFile(_Loose):
     mode: str
     markers: list[str] = Field(min_length=2)
     attached: list[_AttachedPoint] = Field(default_factory=list)
-    joints: list[str] = Field(min_length=1)
-    n_joints: int = Field(ge=1)
+    joints: list[str] = Field(min_length=1, max_length=MAX_JOINTS)
+    n_joints: int = Field(ge=1, le=MAX_JOINTS)
     axes: list[list[str]] = Field(min_length=1)
     angle_names: list[str] = Field(min_length=1)
     rms_mm: float = Field(ge=0)
@@ -203,6 +203,7 @@ def spatial_robot_from_dict(raw: dict, where: str = "design") -> SpatialRobot:
         err = exc.errors()[0]
         key = ".".join(str(x) for x in err["loc"]) or "(top level)"
         raise DataError(f"{where}: {key}: {err['msg']}") from None
+    check_design_names(d.study, [*d.markers, *(p.name for p in d.attached)], d.motion, where)
 
     def bad(text: str) -> DataError:
         return DataError(f"{where}: {text}")

@@ -60,6 +60,9 @@ MIN_SIGN_FRACTION = 0.75
 #: The motion cue is decisive when one excursion of the top point is at least
 #: this many times the other.
 MIN_EXCURSION_RATIO = 1.5
+#: Below this travel of the top point relative to the bottom (m) the motion
+#: cue has nothing to compare.
+MIN_TOP_TRAVEL_M = 1e-3
 #: Up from the data is decisive when the chosen axis points up in at least
 #: this fraction of frames.
 MIN_UP_FRACTION = 0.9
@@ -353,6 +356,9 @@ def motion_cue(xy: list[np.ndarray]) -> Cue:
         return Cue("motion", None, 0.0, 0.0, False, "too few frames")
     mid = np.median(top)
     ahead, behind = float(top.max() - mid), float(mid - top.min())
+    if max(ahead, behind) < MIN_TOP_TRAVEL_M:  # a still or only translating recording: no excursion to compare
+        return Cue("motion", None, 0.0, 0.0, False,
+                   f"the top point moves less than {MIN_TOP_TRAVEL_M * 1000:g} mm along the axis relative to the bottom")
     ratio = max(ahead, behind) / max(min(ahead, behind), 1e-9)
     score = float(np.log(max(ahead, 1e-9) / max(behind, 1e-9)))
     detail = (f"the top point's excursions are {max(ahead, behind) * 1000:.0f} mm one way and "
