@@ -25,6 +25,7 @@ from spinedesign.recordings.readers import check_units, read_trial, summarize
 from spinedesign.robot.description import Robot
 from spinedesign.robot.designs import load_robot
 from spinedesign.robot.sizing import Sizing, load_catalog
+from spinedesign.study.glitches import drop_glitches
 from spinedesign.study.markers import parse_markers, spine_length, spine_positions
 from spinedesign.study.plane import PlaneOptions, Recording, axis_label, planarity
 from spinedesign.study.problem import ProblemSpec, ReferenceSpec, parse_joint_range, problem_from_dict, read_problem
@@ -326,8 +327,14 @@ def inspect(paths: list[Path], markers: str | None = None, up: str = "auto", for
             check_units(units)
         except ValueError as exc:
             raise ProblemError(f"inspect.units {units!r}: {exc}", settings=("inspect.units",)) from None
-    trials = [read_trial(p, fmt=fmt, units=units) for p in paths]
-    out = [summarize(t) for t in trials]
+    raw = [read_trial(p, fmt=fmt, units=units) for p in paths]
+    out = [summarize(t) for t in raw]  # the file as it is, gaps and glitches included
+    # Glitches are dropped (with optimize's warning) before the plane is
+    # found, so that inspect shows the plane optimize will use.
+    dropped = [drop_glitches(t, p.name) for p, t in zip(paths, raw)]
+    trials = [t for t, _ in dropped]
+    for info, (_, report) in zip(out, dropped):
+        info["glitches"] = report.to_dict()
     if markers is None:
         return out
     points = parse_markers(markers)

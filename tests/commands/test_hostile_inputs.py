@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 
 import spinedesign
+import spinedesign.api
+import spinedesign.cli
 from spinedesign.errors import DataError, ProblemError
 from spinedesign.robot.sizing import default_catalog_path, load_catalog
 from spinedesign.recordings.readers import MAX_SAMPLES, read_trial, write_trc
@@ -281,3 +283,70 @@ def test_sweep_axes_are_counted_before_they_are_made(tmp_path, capsys):
     assert not out.exists()
     with pytest.raises(ProblemError, match="finite"):
         parse_values("1,nan", "--tolerance")
+
+
+# --------------------------------------------------------------------------- #
+# Issue 21: recordings that never bend, hand-edited design.json values
+# --------------------------------------------------------------------------- #
+BUNDLED = spinedesign.api.default_problem_path().parent
+NINE = "SACR,L4,L2,T12,T10,T8,T6,T3,C7"
+
+
+@pytest.mark.parametrize("motion", ["still", "translating"])
+def test_a_recording_that_never_bends_is_one_line(motion, tmp_path, capsys):
+    trial = read_trial(BUNDLED / "S1_bow.trc")
+    pos = np.repeat(trial.positions[:1], trial.n_frames, axis=0)
+    if motion == "translating":
+        pos = pos + np.linspace(0, 1, trial.n_frames)[:, None, None] * np.array([1.0, 0.3, 0.0])
+    path = tmp_path / f"{motion}.trc"
+    write_trc(path, Trial(trial.name, trial.labels, pos, trial.rate_hz))
+    code, _, err = run(["optimize", "--mode", "paper", "--markers", NINE, path, "--out", tmp_path / "o"], capsys)
+    clean_error(code, err, str(path), "the spine never bends")
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_motion_cue_of_a_still_top_point_is_not_decisive():
+    from spinedesign.study.orientation import motion_cue
+    xy = np.zeros((50, 3, 2))
+    xy[:, :, 1] = [0.0, 0.2, 0.4]
+    cue = motion_cue([xy])
+    assert not cue.decisive and cue.score == 0.0 and "less than" in cue.detail
+
+
+@pytest.fixture(scope="module")
+def bundled_design(tmp_path_factory) -> dict:
+    import json
+    out = tmp_path_factory.mktemp("design") / "o"
+    assert spinedesign.cli.main(["optimize", "--mode", "paper", "--max-joints", "2", "--out", str(out)]) == 0
+    return json.loads((out / "design.json").read_text())
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda d: d["motion"][0].__setitem__("rate_hz", float("inf")), "motion.0.rate_hz: Input should be a finite"),
+    (lambda d: d["motion"][0].__setitem__("rate_hz", 1e300), "motion.0.rate_hz: Input should be less than"),
+    (lambda d: d["motion"][0].__setitem__("rate_hz", 1e-300), "motion.0.rate_hz: Input should be greater than"),
+    (lambda d: d.__setitem__("origin_mm", [float("nan"), 0.0]), "origin_mm.0: Input should be a finite number"),
+    (lambda d: d.__setitem__("joints", d["joints"] * 1000), "joints: List should have at most 24 items"),
+    (lambda d: d.__setitem__("study", "ab\ud800c"), "the text \\ud800 is half of a UTF-16 pair"),
+    (lambda d: d["markers"].__setitem__(3, "T1\x1b[2J2"), "marker 'T1\\x1b[2J2' has a control character"),
+    (lambda d: d["motion"][0].__setitem__("trial", "bow\u202e"), "has a bidirectional override"),
+])
+@pytest.mark.parametrize("command", [["export", "all"], ["animate"]])
+def test_hand_edited_design_values_are_one_line(bundled_design, edit, needle, command, tmp_path, capsys):
+    import copy
+    import json
+    design = copy.deepcopy(bundled_design)
+    edit(design)
+    path = tmp_path / "design.json"
+    path.write_text(json.dumps(design))
+    code, _, err = run([*command, path, "--out", tmp_path / "o"], capsys)
+    clean_error(code, err, str(path), needle)
+    assert not (tmp_path / "o").exists()
+
+
+def test_escaped_surrogate_pairs_are_characters_and_lone_halves_are_not():
+    from spinedesign.robot.description import _lone_surrogate
+    assert _lone_surrogate(b'{"study": "\\ud83d\\ude00 ok"}') is None  # an emoji, escaped as JSON does
+    assert _lone_surrogate(b'{"study": "a\\ud83d"}') == "\\ud83d"
+    assert _lone_surrogate(b'{"study": "\\uDE00a"}') == "\\uDE00"
+    assert _lone_surrogate(b'{"rate_hz": 120}') is None

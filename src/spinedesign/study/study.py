@@ -4,6 +4,7 @@ plane and checked, with its reference posture and base (:func:`load_study`)."""
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -15,6 +16,7 @@ from spinedesign.files.names import check_study_names
 from spinedesign.recordings.readers import read_trial
 from spinedesign.recordings.trial import Trial
 from spinedesign.study.fitdata import FitData, Group
+from spinedesign.study.glitches import drop_glitches
 from spinedesign.study.markers import SpinePoint, parse_markers, spine_length, spine_positions
 from spinedesign.study.plane import (Planarity, PlaneAxes, PlaneOptions, Recording, SagittalFrame,
                                      orient_frames, planarity, trial_axes)
@@ -183,6 +185,9 @@ def load_study(spec: ProblemSpec) -> Study:
     for ts in spec.trials:
         path = spec.resolve(ts.file)
         trial = read_trial(path, fmt=ts.format, units=ts.units, rate_hz=ts.rate_hz)
+        # Every label, not only the spine's: the plane's cues and attached
+        # markers read the others. A dropped sample is a gap from here on.
+        trial, _ = drop_glitches(trial, path.name)
         spine = spine_positions(trial, points)
         _check_length(path, spine, points)
         _check_duration(path, trial)
@@ -190,10 +195,11 @@ def load_study(spec: ProblemSpec) -> Study:
         raws.append(trial)
         spines.append(spine)
     check_study_names(names, [p.name for p in points])  # one file per trial, one model name per marker
+    _check_bends([spec.resolve(ts.file) for ts in spec.trials], spines)
     static = None
     if spec.reference.kind == "static":
         spath = spec.resolve(spec.reference.static_file or "")
-        strial = read_trial(spath)
+        strial, _ = drop_glitches(read_trial(spath), spath.name)
         static = spine_positions(strial, points)
         _check_length(spath, static, points)
     options = PlaneOptions(spec.plane.up, spec.plane.forward, spec.plane.planarity_warn_mm)
@@ -369,6 +375,30 @@ def _check_length(path: Path, spine: np.ndarray, points: tuple[SpinePoint, ...])
         raise DataError(
             f"{path}: the spine is {length:.3g} m long from {points[0].name} to {points[-1].name}, "
             f"outside {lo}-{hi} m; the file's units look wrong (set units = 'mm', 'cm' or 'm' for the trial)")
+
+
+#: A study whose spine points all stay within this distance (m) of where
+#: they are relative to the bottom point never bends: there is nothing to fit.
+MIN_SHAPE_TRAVEL_M = 1e-3
+
+
+def _check_bends(paths: list[Path], spines: list[np.ndarray]) -> None:
+    """DataError if no trial's spine changes shape: every point stays within
+    :data:`MIN_SHAPE_TRAVEL_M` of its median place relative to the bottom
+    point (a frozen or only translating recording)."""
+    travel = 0.0
+    for spine in spines:
+        rel = spine[:, 1:] - spine[:, :1]
+        seen = ~np.isnan(rel).any(axis=2)
+        if seen.any():
+            with warnings.catch_warnings():  # a point never seen in this trial has no median: NaN, not a warning
+                warnings.simplefilter("ignore", RuntimeWarning)
+                dev = np.linalg.norm(rel - np.nanmedian(rel, axis=0), axis=2)
+            travel = max(travel, float(np.nanmax(np.where(seen, dev, 0.0))))
+    if travel < MIN_SHAPE_TRAVEL_M:
+        shown = str(paths[0]) if len(paths) == 1 else f"{paths[0]} and {len(paths) - 1} more"
+        raise DataError(f"{shown}: the spine never bends (its markers move at most {travel * 1000:.2f} mm relative "
+                        "to the bottom one); a design needs a recording of motion")
 
 
 #: A trial needs this many frames; one shorter than MIN_TRIAL_S is warned about.
