@@ -15,7 +15,10 @@ The signal and crash faults (kill -9, SIGTERM, Ctrl-C, full disks) are
 tried by tests/commands/test_faults.py and tests/files/test_transaction.py; their counts
 are printed at the end from those files.
 
-    python benchmarks/hostile_survey.py          # about 30 s
+Kinds that need a subprocess (a crash, a stdout that cannot be written, a
+damaged cache) come from the ``_hostile_*.py`` modules beside this file.
+
+    python benchmarks/hostile_survey.py          # a few minutes
 """
 
 from __future__ import annotations
@@ -33,6 +36,20 @@ from pathlib import Path
 
 from spinedesign.api import default_problem_path
 from spinedesign.cli import main
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the case modules beside this file
+import _hostile_c3d  # noqa: E402 - corrupt C3D files, sparse giant recordings
+import _hostile_glitch  # noqa: E402 - single-sample glitches
+import _hostile_outputs  # noqa: E402 - planted journals, folders without a manifest, hand-edited designs
+import _hostile_store  # noqa: E402 - damaged kernel cache, stale or forged sweep records
+import _hostile_text  # noqa: E402 - formula cells, control characters, stdout that cannot be written
+
+#: Modules whose ``cases(tmp)`` add kinds: (kind, "custom", check) where
+#: ``check()`` runs the case (often in a subprocess) and returns (ok, said).
+EXTRA = (_hostile_outputs, _hostile_c3d, _hostile_store, _hostile_text, _hostile_glitch)
+#: The fault tests counted at the end.
+FAULT_TESTS = ("commands/test_faults.py", "files/test_transaction.py", "modes/test_kernel_cache.py",
+               "sweep/test_sweep_store.py", "recordings/test_c3d_safety.py")
 
 DATA = default_problem_path().parent
 MARKERS = "SACR,L4,L2,T12,T10,T8,T6,T3,C7"
@@ -214,7 +231,12 @@ def _with_trial_key(path: Path, line: str) -> Path:
     return path
 
 
-def classify(kind: str, expected: str, argv: list, tmp: Path) -> tuple[bool, str]:
+def classify(kind: str, expected: str, argv, tmp: Path) -> tuple[bool, str]:
+    if expected == "custom":  # a case that runs and judges itself (a subprocess, a crash, a stdout)
+        try:
+            return argv()
+        except Exception as exc:  # noqa: BLE001 - the survey reports, it does not stop
+            return False, f"the check itself failed: {type(exc).__name__}: {exc}"
     before = files_under(tmp.parent) - files_under(tmp)
     if expected == "refused-after-first":
         run(argv)
@@ -233,6 +255,12 @@ def classify(kind: str, expected: str, argv: list, tmp: Path) -> tuple[bool, str
         (f"; {lines[-1]}" if lines and code != 0 else "")
 
 
+def _own_folder(tmp: Path, module) -> Path:
+    folder = tmp / module.__name__.strip("_")
+    folder.mkdir()
+    return folder
+
+
 def main_survey() -> int:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as top:
@@ -241,7 +269,8 @@ def main_survey() -> int:
         here = os.getcwd()
         os.chdir(tmp)  # results/ of the accepted problem files go here
         try:
-            rows = [(kind, expected, *classify(kind, expected, argv, tmp)) for kind, expected, argv in cases(tmp)
+            every = cases(tmp) + [case for module in EXTRA for case in module.cases(_own_folder(tmp, module))]
+            rows = [(kind, expected, *classify(kind, expected, argv, tmp)) for kind, expected, argv in every
                     if argv]
         finally:
             os.chdir(here)
@@ -251,10 +280,10 @@ def main_survey() -> int:
     clean = sum(r[2] for r in rows)
     tests = Path(__file__).resolve().parents[1] / "tests"
     faults = sum(len(re.findall(r"^def test_", (tests / f).read_text(), re.M))
-                 for f in ("commands/test_faults.py", "files/test_transaction.py"))
+                 for f in FAULT_TESTS)
     print(f"\n{clean} of {len(rows)} kinds of hostile input clean; {len(rows) - clean} defects "
           f"({time.perf_counter() - t0:.0f} s). Faults (signals, kill -9, full disks, crashes mid-commit): "
-          f"{faults} tests in tests/commands/test_faults.py and tests/files/test_transaction.py.")
+          f"{faults} tests in {', '.join('tests/' + f for f in FAULT_TESTS)}.")
     return 0 if clean == len(rows) else 1
 
 

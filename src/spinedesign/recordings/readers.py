@@ -124,7 +124,8 @@ Limits
 Only regular files are read: a folder, FIFO, device or socket is refused by
 name after an ``os.stat`` (it is never opened, so a FIFO cannot block and
 ``/dev/zero`` cannot be read without end); see :func:`check_regular_file`.
-A recording may be at most 2 GiB (:data:`MAX_RECORDING_BYTES`) and hold at
+A recording may be at most 2 GiB (:data:`MAX_RECORDING_BYTES`), a text
+recording at most 1.25 GiB (:data:`MAX_TEXT_BYTES`), and hold at
 most 2**25 marker samples, frames x points (:data:`MAX_SAMPLES`); counts
 stated in a header (C3D ``POINT:FRAMES``/``USED``, TRC ``NumFrames`` x
 ``NumMarkers``, BVH ``Frames:``) are checked before anything is allocated.
@@ -132,6 +133,10 @@ Rates must lie in 0.01..100000 Hz (:data:`RATE_RANGE_HZ`), a numeric unit in
 1e-9..1000 m (:data:`UNIT_RANGE_M`), and no coordinate may be more than
 10 km from the origin (:data:`MAX_COORDINATE_M`). A message quotes at most a
 short excerpt of the offending token (:func:`excerpt`), never a whole line.
+Running out of memory while reading is reported as a one-line DataError.
+C3D files are read by ezc3d in a child process with a memory and time limit
+(:func:`spinedesign.files.isolated.run_isolated`), so a corrupt file that
+crashes, exhausts or hangs the C++ reader is refused by name.
 """
 
 from __future__ import annotations
@@ -151,6 +156,7 @@ import numpy as np
 import pandas as pd
 
 from spinedesign.files.atomic import atomic_write_text
+from spinedesign.files.isolated import IsolationFailure, run_isolated, signal_name
 from spinedesign.files.reading import check_regular_file, excerpt, read_bounded, size_text
 from spinedesign.errors import DataError, MarkerError, ProblemError, one_line
 from spinedesign.recordings.trial import Trial
@@ -229,6 +235,15 @@ MAX_SAMPLES = 2 ** 25
 _MAX_CELLS = 4 * MAX_SAMPLES
 _MAX_LINES = MAX_SAMPLES
 
+#: Largest text recording (TRC, CSV, BVH), bytes: MAX_SAMPLES samples of three
+#: coordinates at about 13 characters each (digits, sign, point, delimiter),
+#: 1.25 GiB. Larger text cannot be a recording spinedesign reads, and reading
+#: it would need several times its size in memory.
+MAX_TEXT_BYTES = 40 * MAX_SAMPLES
+
+#: Bytes at the start of a text recording searched for a NUL (a binary file).
+_TEXT_SNIFF_BYTES = 4096
+
 #: A BVH skeleton's HIERARCHY section is a few kilobytes; more is not a skeleton.
 _MAX_BVH_HIERARCHY_BYTES = 16 * 1024 ** 2
 
@@ -270,18 +285,50 @@ def _check_samples(path: Path, n_frames: int, n_points: int, what: str = "") -> 
 
 
 def _read_text(path: Path) -> str:
-    """Read a text file as UTF-8 (BOM allowed), falling back to Latin-1; line ends become "\\n"."""
-    raw = read_bounded(path, "file", MAX_RECORDING_BYTES)
-    if b"\x00" in raw[:4096]:
+    """Read a text file as UTF-8 (BOM allowed), falling back to Latin-1; line ends become "\\n".
+
+    A binary start (a NUL in the first 4 KiB: a sparse or renamed binary file)
+    is refused before the rest is read, a file over :data:`MAX_TEXT_BYTES`
+    before anything is read, and running out of memory while decoding is a
+    DataError.
+    """
+    _check_text_start(path)
+    raw = read_bounded(path, "text recording", MAX_TEXT_BYTES)
+    if b"\x00" in raw[:_TEXT_SNIFF_BYTES]:  # the file changed since it was sniffed
         raise _fail(path, "is a binary file, not text")
     try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        log.debug("%s: not UTF-8, decoding as Latin-1", path)
-        text = raw.decode("latin-1")
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError:
+            log.debug("%s: not UTF-8, decoding as Latin-1", path)
+            text = raw.decode("latin-1")
+        del raw  # the bytes are not needed while the line ends are replaced
+        if "\r" in text:
+            text = text.replace("\r\n", "\n").replace("\r", "\n")
+    except MemoryError:
+        raise _out_of_memory(path) from None
     return text
+
+
+def _check_text_start(path: Path) -> None:
+    """DataError if the first bytes of a text recording hold a NUL (it is binary)."""
+    try:
+        with path.open("rb") as handle:
+            head = handle.read(_TEXT_SNIFF_BYTES)
+    except OSError as exc:
+        raise _fail(path, f"cannot be read ({exc.strerror or exc})") from None
+    if b"\x00" in head:
+        raise _fail(path, "is a binary file, not text")
+
+
+def _out_of_memory(path: Path) -> DataError:
+    """The one-line error for a recording that could not be read in the memory available."""
+    try:
+        size = f" ({size_text(path.stat().st_size)})"
+    except OSError:
+        size = ""
+    return _fail(path, f"there is not enough memory to read this file{size}; the file is corrupt, or split it "
+                       "into shorter trials")
 
 
 def _take_lines(text: str, n: int, start: int = 0) -> tuple[list[str], int]:
@@ -924,7 +971,10 @@ def read_trial(
         "bvh": read_bvh,
         "wide_csv": read_wide_csv,
     }[kind]
-    return reader(p, units=units, rate_hz=rate_hz)
+    try:
+        return reader(p, units=units, rate_hz=rate_hz)
+    except MemoryError:  # counts are checked before allocating; this is what remains
+        raise _out_of_memory(p) from None
 
 
 def _looks_like_motive(path: Path) -> bool:
@@ -947,6 +997,27 @@ _C3D_NON_MARKER_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "R
 _C3D_MALFORMED_HINT = "re-export it from the capture software"
 
 _C3D_NAME = re.compile(r"[\x21-\x7e]+")  # group and parameter names are printable ASCII
+
+#: Memory ezc3d may take beyond what this process has, bytes: a base for the
+#: library and Python objects, plus a multiple of the file's size (ezc3d holds
+#: every sample as a C++ object, about 15 times its bytes in the file), at most
+#: 1.5 GiB. A corrupt count makes it allocate without end; the limit stops it.
+_C3D_MEMORY_BASE = 256 * 1024 ** 2
+_C3D_MEMORY_PER_FILE_BYTE = 48
+_C3D_MEMORY_MAX = 3 * 1024 ** 3 // 2
+
+#: Seconds ezc3d may take: a base plus an allowance per MiB of file (it reads
+#: tens of MiB/s; a corrupt parameter section can make it loop forever).
+_C3D_TIMEOUT_BASE_S = 20.0
+_C3D_TIMEOUT_PER_MIB_S = 1.0
+
+
+class _EzC3DError(Exception):
+    """ezc3d raised an exception (its message, passed back from the child process as text)."""
+
+
+class _C3DReaderFailure(DataError):
+    """The child process reading a C3D file crashed, ran out of memory or did not finish."""
 
 
 def read_c3d(path: str | os.PathLike, units: str | float | None = None, rate_hz: float | None = None) -> Trial:
@@ -980,7 +1051,8 @@ def read_c3d(path: str | os.PathLike, units: str | float | None = None, rate_hz:
         stated_params = params
     else:
         file_params = _c3d_file_parameters(p, header)  # as written: ezc3d rewrites POINT:FRAMES to what it read
-        _c3d_check_stated_size(p, header, file_params if file_params is not None else {})
+        parsed = file_params is not None and header["processor"] == 84  # DEC floats (POINT:SCALE) are not parsed here
+        _c3d_check_stated_size(p, header, file_params if file_params is not None else {}, parsed)
         n_long = _c3d_long_count(p, header, file_params) if file_params is not None else None
         if n_long is not None:  # POINT:FRAMES is a 16-bit word; ezc3d would stop at 65535 frames
             log.info("%s: POINT:FRAMES cannot count past 65535; reading the %d frames the file holds", p, n_long)
@@ -1033,14 +1105,14 @@ def _c3d_read_ezc3d(path: Path, header: dict) -> tuple[Mapping, np.ndarray, np.n
     tolerant reading can loop forever on a corrupt section); DEC files go to
     ezc3d's tolerant reading once the records have been walked here safely.
     """
-    try:
-        import ezc3d
+    try:  # imported here, so that each child process forked to read a file has it already
+        import ezc3d  # noqa: F401
     except ImportError:  # pragma: no cover - ezc3d is a declared dependency
         raise _fail(path, "cannot read C3D files: the ezc3d package is not installed") from None
     try:
-        c3d = ezc3d.c3d(str(path))
-    except Exception as exc:  # ezc3d raises RuntimeError, OSError, IndexError, ...
-        log.debug("%s: ezc3d: %s", path, one_line(exc))
+        params, raw, residuals = _c3d_ezc3d(path)
+    except _EzC3DError as exc:  # ezc3d raises RuntimeError, OSError, IndexError, ...
+        log.debug("%s: ezc3d: %s", path, exc)
         if "not standard" not in str(exc):
             raise _fail(path, _c3d_failure(exc)) from None
         malformed = ("the C3D parameter section is malformed (its records do not follow one another as the "
@@ -1050,28 +1122,104 @@ def _c3d_read_ezc3d(path: Path, header: dict) -> tuple[Mapping, np.ndarray, np.n
                 params, raw, residuals = _c3d_decode_raw(path, header, sequential=True)
             else:
                 _c3d_parameters(path, read_bounded(path, "file", MAX_RECORDING_BYTES), header, sequential=True)
-                c3d = ezc3d.c3d(str(path), ignore_bad_formatting=True)
-                params = None
+                params, raw, residuals = _c3d_ezc3d(path, ignore_bad_formatting=True)
+        except _C3DReaderFailure:  # the reader crashed, ran out of memory or time: say so
+            raise
         except Exception as exc2:
             log.debug("%s: tolerant reading: %s", path, one_line(exc2))
             raise _fail(path, malformed) from None
         log.warning("%s: the C3D parameter section does not follow the C3D standard (its records do not "
                     "chain); read it anyway - check the labels and rate", path)
-        if params is not None:
-            return params, raw, residuals, True
-        return (*_c3d_ezc3d_arrays(path, c3d), True)
-    return (*_c3d_ezc3d_arrays(path, c3d), False)
+        return params, raw, residuals, True
+    return params, raw, residuals, False
 
 
-def _c3d_ezc3d_arrays(path: Path, c3d) -> tuple[Mapping, np.ndarray, np.ndarray]:
-    """Parameters, points and residuals of an ezc3d object."""
+def _c3d_ezc3d(path: Path, ignore_bad_formatting: bool = False) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Parameters, points and residuals read by ezc3d in a child process (see
+    :func:`~spinedesign.files.isolated.run_isolated`), so that a file which
+    crashes ezc3d (a segfault), or makes it allocate or loop without end, is a
+    DataError naming the file. The limits are :data:`_C3D_MEMORY_MAX` and
+    friends.
+
+    Raises
+    ------
+    _EzC3DError
+        ezc3d refused the file (its message).
+    DataError
+        The reader crashed, ran out of memory or time, or the file has no POINT data.
+    """
+    size = path.stat().st_size
+    memory = _c3d_memory_budget(size)
+    timeout = _C3D_TIMEOUT_BASE_S + _C3D_TIMEOUT_PER_MIB_S * size / 1024 ** 2
     try:
-        params = c3d["parameters"]
+        outcome = run_isolated(_c3d_ezc3d_child, str(path), ignore_bad_formatting,
+                               memory_bytes=memory, timeout_s=timeout)
+    except IsolationFailure as exc:
+        message = _c3d_isolation_message(exc, size, memory, timeout)
+        raise _C3DReaderFailure(one_line(f"{path}: {message}")) from None
+    if isinstance(outcome, str):
+        raise _EzC3DError(outcome)
+    return outcome
+
+
+def _c3d_memory_budget(size: int) -> int:
+    """Bytes of memory ezc3d may take for a file of ``size`` bytes (see :data:`_C3D_MEMORY_MAX`)."""
+    return min(_C3D_MEMORY_BASE + _C3D_MEMORY_PER_FILE_BYTE * size, _C3D_MEMORY_MAX)
+
+
+def _c3d_isolation_message(exc: IsolationFailure, size: int, memory: int, timeout: float) -> str:
+    """What to say when the child reading a C3D file did not return."""
+    corrupt = "the file is corrupt"
+    if exc.reason == "memory":
+        if memory >= _C3D_MEMORY_MAX:  # a long legitimate file can need this much too
+            corrupt += ", or too long to read: split it into shorter trials"
+        return f"the C3D reader needed more than {size_text(memory)} of memory for this {size_text(size)} file; {corrupt}"
+    if exc.reason == "timeout":
+        return f"the C3D reader did not finish within {timeout:.0f} s on this {size_text(size)} file; {corrupt}"
+    if exc.reason == "signal" and exc.signal_number is not None:
+        number = exc.signal_number
+        return f"the C3D reader crashed on this file (signal {number}, {signal_name(number)}); {corrupt}"
+    return f"the C3D reader {exc}; {corrupt}"
+
+
+def _c3d_ezc3d_child(path_text: str, ignore_bad_formatting: bool) -> tuple[dict, np.ndarray, np.ndarray] | str:
+    """In the child process: ezc3d's parameters (as plain dicts: ezc3d's
+    objects do not pickle), points and residuals, or ezc3d's error message."""
+    import ezc3d
+
+    try:
+        if ignore_bad_formatting:
+            c3d = ezc3d.c3d(path_text, ignore_bad_formatting=True)
+        else:
+            c3d = ezc3d.c3d(path_text)
+    except MemoryError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - ezc3d raises RuntimeError, OSError, IndexError, ...
+        text = one_line(exc)
+        if "bad_alloc" in text:  # a C++ allocation failed: the memory limit was hit
+            raise MemoryError(text) from None
+        return text or type(exc).__name__
+    return _c3d_ezc3d_arrays(Path(path_text), c3d)
+
+
+def _c3d_ezc3d_arrays(path: Path, c3d) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Parameters (plain dicts), points and residuals of an ezc3d object."""
+    try:
+        params = _c3d_plain(c3d["parameters"])
         raw = np.asarray(c3d["data"]["points"], dtype=np.float64)
         residuals = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=np.float64)
     except (KeyError, TypeError) as exc:
         raise _fail(path, f"has no POINT data ({one_line(exc)[:60]})") from None
     return params, raw, residuals
+
+
+def _c3d_plain(value: object) -> object:
+    """ezc3d's nested parameter Mappings as plain dicts (values kept), so they can be pickled."""
+    if isinstance(value, Mapping):
+        return {key: _c3d_plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_c3d_plain(item) for item in value]
+    return value
 
 
 def _c3d_failure(exc: BaseException) -> str:
@@ -1209,13 +1357,14 @@ def _c3d_points_stated(header: dict, params: Mapping) -> int:
     return header["n_points"] if n_points is None else n_points
 
 
-def _c3d_check_stated_size(path: Path, header: dict, params: Mapping) -> None:
+def _c3d_check_stated_size(path: Path, header: dict, params: Mapping, parsed: bool = False) -> None:
     """Before ezc3d allocates anything: DataError if the frames x points the
-    file states exceed :data:`MAX_SAMPLES` (as truncated if its size cannot
-    even hold them)."""
+    file states exceed :data:`MAX_SAMPLES`, or if its size cannot hold the
+    frames it states (checked whatever the count when ``parsed``, i.e. the
+    parameter section was parsed here: the header's own count is often stale)."""
     stated = _c3d_frames_stated(header, params)
     n_points = _c3d_points_stated(header, params)
-    if stated * n_points <= MAX_SAMPLES:
+    if stated * n_points <= MAX_SAMPLES and not parsed:
         return
     offset, frame_bytes, _ = _c3d_layout(header, params)
     size = path.stat().st_size
