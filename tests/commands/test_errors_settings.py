@@ -154,6 +154,7 @@ def test_a_sweeps_stored_reasons_name_settings_as_its_caller_does(tmp_path, caps
                         tmp_path / "cli"], capsys)
     assert code == 0 and "infeasible: --max-joints 9: 9 markers give only 8 joint sites" in err
     table = pd.read_csv(tmp_path / "cli" / "sweep.csv")
-    assert table.reason.iloc[1] == "--max-joints 9: 9 markers give only 8 joint sites"
+    # the CSV cell starts with "-", so it is written as text a spreadsheet will not evaluate
+    assert table.reason.iloc[1] == "'--max-joints 9: 9 markers give only 8 joint sites"
     stored = [(tmp_path / "cli" / "cases" / f"{c}.json").read_text() for c in table.case]
     assert '"reason": "--max-joints 9: 9 markers give only 8 joint sites"' in stored[1]
