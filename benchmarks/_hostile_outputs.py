@@ -103,7 +103,7 @@ def cases(tmp: Path) -> list[tuple]:
         "rate_hz 1e-300": (_set("motion", 0, "rate_hz", 1e-300), "rate_hz"),
         "origin_mm NaN": (_set("origin_mm", [float("nan"), 0.0]), "origin_mm"),
         "2,000 joints": (lambda d: d.__setitem__("joints", d["joints"] * 1000), "joints"),
-        "a lone surrogate in the study name": (_set("study", "ab\ud800c"), "study"),
+        "a lone surrogate in the study name": (_set("study", "ab\ud800c"), "lone surrogate"),
     }
     return [
         *[(f"planted journal: {k}", "custom", lambda i=i, j=j: _planted_journal(tmp, f"j{i}", j))

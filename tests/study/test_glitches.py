@@ -86,7 +86,7 @@ def test_the_distance_is_reported(bow):
 
 def test_a_glitch_is_dropped_as_missing_with_one_warning(bow, caplog):
     p = planted(bow, {("T10", 240): (1.0, 0, 0)})
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.WARNING, logger="spinedesign.study.glitches"):
         clean, report = drop_glitches(Trial(bow.name, bow.labels, p, bow.rate_hz), "S1_bow.trc")
     assert [r.getMessage() for r in caplog.records] == [
         "S1_bow.trc: 1 sample dropped as a glitch: T10 at frame 241 (1000 mm off its neighbours)"]  # 1-based
@@ -101,7 +101,7 @@ def test_a_glitch_is_dropped_as_missing_with_one_warning(bow, caplog):
 
 def test_many_glitches_are_summarised(bow, caplog):
     spikes = {(lab, 100 + 50 * k): (0, 0.2, 0) for k, lab in enumerate(bow.labels[:5])}
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.WARNING, logger="spinedesign.study.glitches"):
         _, report = drop_glitches(Trial(bow.name, bow.labels, planted(bow, spikes), bow.rate_hz), "x.trc")
     (message,) = [r.getMessage() for r in caplog.records]
     assert message.startswith("x.trc: 5 samples dropped as glitches: SACR at frame 101 (")
@@ -109,7 +109,7 @@ def test_many_glitches_are_summarised(bow, caplog):
 
 
 def test_a_clean_trial_comes_back_untouched(bow, caplog):
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.WARNING, logger="spinedesign.study.glitches"):
         same, report = drop_glitches(bow)
     assert same is bow and not len(report) and not caplog.records
 
