@@ -49,6 +49,12 @@ def found(trial: Trial, positions: np.ndarray) -> set[tuple[str, int]]:
     return {(trial.labels[m], int(f)) for f, m in zip(frames, markers)}
 
 
+@pytest.fixture(autouse=True)
+def _package_warnings_reach_caplog(monkeypatch):
+    """caplog sees the package's warnings whatever an earlier CLI run did to its logger (propagate off)."""
+    monkeypatch.setattr(logging.getLogger("spinedesign"), "propagate", True)
+
+
 @pytest.mark.parametrize("spikes", [
     {("T10", 240): (1.0, 0, 0)},  # the issue's case
     {("T10", 240): (0, 0.100, 0)},  # 100 mm sideways
