@@ -166,7 +166,8 @@ def test_a_design_fit_over_a_truncated_cache_rebuilds_it(tmp_path):
     the same design, one warning line per library, no traceback."""
     env = {**os.environ, "SPINEDESIGN_CACHE": str(tmp_path / "cache")}
     env.pop("SPINEDESIGN_NO_COMPILE", None)
-    cmd = [sys.executable, "-m", "spinedesign", "optimize", "--max-joints", "2", "--out"]
+    # one structure: a handful of libraries to compile, truncate and rebuild, not a search's worth
+    cmd = [sys.executable, "-m", "spinedesign", "optimize", "--joints", "SACR+L4", "--out"]
     first = subprocess.run(cmd + [str(tmp_path / "a")], capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0, first.stderr[-2000:]
     libraries = sorted((tmp_path / "cache").glob("*.so"))

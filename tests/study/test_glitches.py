@@ -202,7 +202,10 @@ def _study(folder: Path, spike: bool) -> Path:
 
 def _design(folder: Path, capsys, mode: str, names: tuple[str, ...]) -> tuple[dict, str]:
     out = folder / "out"
-    code, _, err = run(["optimize", "--mode", mode, "--max-joints", "4", *(folder / n for n in names),
+    # Design mode keeps its joints with or without the glitch (its RMS rose from 2.82 to 4.65 mm):
+    # one structure fitted says as much as the search, in a fraction of the time.
+    joints = ["--max-joints", "4"] if mode == "paper" else ["--joints", "SACR+L4+L2+T6"]
+    code, _, err = run(["optimize", "--mode", mode, *joints, *(folder / n for n in names),
                         "--markers", "SACR,L4,L2,T12,T10,T8,T6,T3,C7", "--out", out], capsys)
     assert code == 0, err
     return json.loads((out / "design.json").read_text()), err

@@ -103,16 +103,34 @@ def glitch_offsets(positions: np.ndarray) -> np.ndarray:
     (n_frames, n_markers); 0 where the sample is no glitch. Runs until no
     new glitch appears, so that a glitch hidden by a neighbouring one (two
     spikes a frame apart) is found once that one is dropped."""
-    p = np.array(positions, dtype=float)
-    off = np.zeros(p.shape[:2])
+    off = np.zeros(np.shape(positions)[:2])
+    cols = _may_glitch(np.asarray(positions, dtype=float))
+    if not cols.any():
+        return off
+    p = np.array(positions, dtype=float)[:, cols]
+    mine = np.zeros(p.shape[:2])
     for _ in range(PASSES):
         found = _offsets(p)
-        new = (found > 0) & (off == 0)
+        new = (found > 0) & (mine == 0)
         if not new.any():
             break
-        off[new] = found[new]
+        mine[new] = found[new]
         p[new] = np.nan
+    off[:, cols] = mine
     return off
+
+
+def _may_glitch(p: np.ndarray) -> np.ndarray:
+    """Markers that can hold a glitch at all, bool (n_markers,). A run's
+    samples lie off their path by at most 2 x (run length) x the largest step
+    between consecutive samples around it (the path is built from those
+    steps), so a marker whose every step is below FLOOR_M / (2 MAX_BURST)
+    cannot clear the floor: it is skipped, which changes no result."""
+    if len(p) < 2:
+        return np.zeros(p.shape[1], bool)
+    with np.errstate(invalid="ignore"):
+        step = np.linalg.norm(np.diff(p, axis=0), axis=2)
+    return np.nanmax(np.where(np.isnan(step), 0.0, step), axis=0) >= FLOOR_M / (2 * MAX_BURST)
 
 
 def glitch_ratios(positions: np.ndarray) -> np.ndarray:
